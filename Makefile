@@ -1,0 +1,46 @@
+# tljax: every target bootstraps its own virtualenv in .venv on first use.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+STAMP_EXP := $(VENV)/.installed-experiments
+STAMP_BENCH := $(VENV)/.installed-bench
+
+.PHONY: test test-slow pretrain bench lint experiments experiments-automata clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $@
+
+$(STAMP_EXP): $(STAMP)
+	$(PY) -m pip install -q -e ".[dev,experiments]"
+	touch $@
+
+$(STAMP_BENCH): $(STAMP_EXP)
+	$(PY) -m pip install -q -e ".[dev,experiments,bench]"
+	touch $@
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+pretrain: $(STAMP)
+	$(PY) -m tljax pretrain $(ARGS)
+
+bench: $(STAMP_BENCH)
+	for f in benchmarks/*.py; do $(PY) $$f || exit 1; done
+
+lint: $(STAMP)
+	$(PY) -m ruff check tljax tests experiments benchmarks
+
+experiments-automata: $(STAMP_EXP)
+	$(PY) experiments/automaton_learning.py $(ARGS)
+
+experiments: experiments-automata
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,56 @@
+"""Command line: ``python -m tljax {learn,pretrain,evaluate-shield} ...``.
+
+Each subcommand lives with the part of tljax it drives; this module only dispatches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (module, what it provides). A module exposes ``register(subparsers)``, which adds its
+# subcommands with ``set_defaults(func=run)``, where ``run(args) -> int``.
+SUBCOMMAND_MODULES = (
+    ("tljax.learn.cli", "learn"),
+    ("tljax.agents.cli", "pretrain, evaluate-shield"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand whose module is present."""
+    parser = argparse.ArgumentParser(prog="python -m tljax", description=__doc__.splitlines()[0])
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name, provides in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as error:
+            if error.name is None or not module_name.startswith(error.name):
+                raise
+            for command in provides.split(", "):
+                stub = subparsers.add_parser(command, help=f"({module_name} is not built yet)")
+                stub.set_defaults(func=_not_built(command, module_name))
+            continue
+        module.register(subparsers)
+    return parser
+
+
+def _not_built(command: str, module_name: str):
+    def run(args: argparse.Namespace) -> int:
+        print(f"tljax {command}: not built yet ({module_name} does not exist).", file=sys.stderr)
+        return 2
+
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
