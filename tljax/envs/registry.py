@@ -1,0 +1,50 @@
+"""Named envs: ``make("Letter-7x7")`` and ``make("Maze-11x11")`` return ``(env, params)``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax.numpy as jnp
+
+from tljax.envs.letter import LetterEnv
+from tljax.envs.maze import MazeEnv
+from tljax.envs.types import Environment
+
+_REGISTRY: dict[str, Callable[[], Environment]] = {
+    "Letter-7x7": LetterEnv,
+    "Maze-9x9": lambda: MazeEnv(room_size=3),  # 3x3 rooms: smaller, faster observation
+    "Maze-11x11": lambda: MazeEnv(room_size=4),  # the default Maze: 4x4 rooms
+    "Maze-13x13": lambda: MazeEnv(room_size=5),
+}
+
+
+def registered_envs() -> tuple[str, ...]:
+    """The names :func:`make` accepts."""
+    return tuple(_REGISTRY)
+
+
+def make(name: str, **param_overrides: Any) -> tuple[Environment, Any]:
+    """Builds a named env and its default params.
+
+    Args:
+        name: one of :func:`registered_envs` (``"Letter-7x7"``, ``"Maze-11x11"``, ...).
+        **param_overrides: params fields to replace, e.g. ``max_steps=100`` or
+            ``target_letter=2``; each keeps the field's dtype.
+
+    Returns:
+        ``(env, params)``.
+
+    Raises:
+        ValueError: unknown ``name`` or params field.
+    """
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown env name {name!r}; known: {', '.join(_REGISTRY)}")
+    env = _REGISTRY[name]()
+    params = env.default_params()
+    for field, value in param_overrides.items():
+        current = getattr(params, field, None)
+        if current is None or field == "layout_pool":
+            raise ValueError(f"{name} params have no field {field!r} to override")
+        params = params.replace(**{field: jnp.asarray(value, current.dtype)})
+    return env, params
