@@ -1,0 +1,162 @@
+"""Tests of ``fit_mta``: known answers (TLNN and ILP), deepening, noise, determinism, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tljax.learn import FitResult, TLNNConfig, fit_mta
+from tljax.learn.ilp import solve_occam_ilp
+from tljax.logic import MTA, strings_to_array
+
+ALPHABET = "abcdef"
+NUM_TRACES = 512  # one padded shape for every test here, so compilations are shared
+
+
+def make_data(target: str, *, seed: int = 0, num: int = NUM_TRACES, max_len: int = 8):
+    mta = MTA.parse(target, ALPHABET)
+    rng = np.random.default_rng(seed)
+    traces = ["".join(rng.choice(list(ALPHABET), rng.integers(1, max_len + 1)))
+              for _ in range(num)]
+    return mta, traces, np.asarray([mta.satisfied_by(t) for t in traces])
+
+
+@pytest.mark.parametrize("method", ["tlnn", "ilp"])
+@pytest.mark.parametrize("target", ["cab", "adc | ade | bdc | bde"])
+def test_recovers_known_targets(method, target):
+    mta, traces, labels = make_data(target)
+    result = fit_mta(traces, labels, ALPHABET, method=method, max_depth=4)
+    assert isinstance(result, FitResult)
+    assert result.mta == mta, str(result.mta)
+    assert result.train_accuracy == 1.0
+    assert result.depth == 3 and result.method == method
+    assert result.fit_s > 0.0
+
+
+def test_deepening_goes_past_depth_two():
+    mta, traces, labels = make_data("bfa | ee")
+    result = fit_mta(traces, labels, ALPHABET, max_depth=4)
+    assert result.mta == mta
+    assert result.depth == 3
+    assert len(result.depth_accuracies) == 3  # stopped at the first depth that fits
+    assert result.depth_accuracies[1] < 1.0 and result.depth_accuracies[2] == 1.0
+
+
+def test_noise_robustness_small_case():
+    mta, traces, labels = make_data("adc | ade | bdc | bde", seed=3)
+    noisy = labels.copy()
+    flipped = np.random.default_rng(4).choice(NUM_TRACES, 10, replace=False)  # ~2%
+    noisy[flipped] = ~noisy[flipped]
+    for method in ("tlnn", "ilp"):
+        result = fit_mta(traces, noisy, ALPHABET, method=method, noise=0.02, max_depth=4)
+        assert result.mta == mta, (method, str(result.mta))
+        assert result.train_accuracy == pytest.approx(1 - 10 / NUM_TRACES)
+
+
+def test_deterministic_for_a_key_and_array_input_agrees():
+    _, traces, labels = make_data("ab | ccd", seed=5)
+    config = TLNNConfig(num_steps=60)  # too few steps to converge, so the key can matter
+    first = fit_mta(traces, labels, ALPHABET, key=7, max_depth=3, config=config)
+    again = fit_mta(traces, labels, ALPHABET, key=7, max_depth=3, config=config)
+    assert first.mta == again.mta and first.depth_accuracies == again.depth_accuracies
+    array = strings_to_array(traces, ALPHABET)
+    from_array = fit_mta(array, labels, ALPHABET, key=7, max_depth=3, config=config)
+    assert from_array.mta == first.mta and from_array.depth_accuracies == first.depth_accuracies
+
+
+def test_second_fit_of_the_same_shape_does_not_compile():
+    _, traces, labels = make_data("ab", seed=6)
+    fit_mta(traces, labels, ALPHABET, max_depth=3)
+    _, traces, labels = make_data("fe | dd", seed=7)
+    result = fit_mta(traces, labels, ALPHABET, max_depth=3)
+    assert result.compile_s == 0.0
+
+
+def test_contradictory_labels_are_noise_not_errors():
+    # "ab" is labelled positive twice and negative once in each block of seven.
+    traces = ["ab", "ab", "ab", "ba", "b", "a", "aab"] * 8
+    labels = np.asarray([True, True, False, False, False, False, True] * 8)
+    for method in ("tlnn", "ilp"):
+        result = fit_mta(traces, labels, "ab", method=method, max_depth=3)
+        assert result.mta == MTA.parse("ab", "ab"), (method, str(result.mta))
+        assert result.train_accuracy == pytest.approx(6 / 7)
+
+
+def test_ilp_is_minimal_by_total_length():
+    # Positives "ab" and "ba", negatives "a", "b": shortest consistent answer is {ab, ba}.
+    _, traces, labels = make_data("ab | ba", seed=8, max_len=4)
+    result = fit_mta(traces, labels, ALPHABET, method="ilp", max_depth=4)
+    assert result.mta == MTA.parse("ab | ba", ALPHABET) and result.optimal
+
+
+def test_ilp_hard_form_reports_infeasible():
+    values = np.asarray([[True, False], [True, False]])
+    solution = solve_occam_ilp(values, np.asarray([True, False]), np.asarray([1, 2]), soft=False)
+    assert solution.columns.size == 0 and not solution.optimal
+    assert "infeasible" in solution.message
+    soft = solve_occam_ilp(values, np.asarray([True, False]), np.asarray([1, 2]), soft=True)
+    assert soft.optimal and soft.columns.size == 0  # one error (cost 1) beats nothing cheaper
+
+
+@pytest.mark.parametrize(
+    ("traces", "labels", "kwargs", "message"),
+    [
+        (["abz"], [True], {}, "unknown letter 'z' at position 2 of trace 0"),
+        ([], [], {}, "empty trace set"),
+        (["a" * 11], [True], {"max_trace_len": 10}, "trace 0 has length 11 > max_trace_len=10"),
+        (["ab", "b"], [True, 1], {}, "label 1 must be a boolean"),
+        (["ab", "b"], np.asarray([1, 0]), {}, "labels must be booleans"),
+        (["ab", "b"], [True], {}, "got 1 labels for 2 traces"),
+        (["ab"], [True], {"method": "sat"}, "method must be one of"),
+        (["ab"], [True], {"noise": 0.5}, "noise must be in"),
+        (["ab"], [True], {"max_depth": 0}, "max_depth must be"),
+        (np.asarray([[0, 9]]), [True], {}, "unknown letter index 9 at position 1 of trace 0"),
+        (np.zeros((0, 3), np.int8), [], {}, "empty trace set"),
+        (np.asarray([[0.0, 1.0]]), [True], {}, "traces array must be int"),
+    ],
+)
+def test_bad_input_raises_value_error(traces, labels, kwargs, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        fit_mta(traces, labels, ALPHABET, **kwargs)
+
+
+def test_bad_alphabet_raises():
+    with pytest.raises(ValueError, match="duplicate alphabet letter"):
+        fit_mta(["ab"], [True], "aba")
+
+
+def test_eight_letters_and_long_traces():
+    alphabet = "abcdefgh"
+    mta = MTA.parse("hg | dcb", alphabet)
+    rng = np.random.default_rng(9)
+    traces = ["".join(rng.choice(list(alphabet), rng.integers(1, 7))) for _ in range(256)]
+    traces += ["".join(rng.choice(list("abcdef"), 64)) for _ in range(8)]  # RL-length, negative
+    labels = np.asarray([mta.satisfied_by(t) for t in traces])
+    result = fit_mta(traces, labels, alphabet, max_depth=3)
+    assert result.mta == mta, str(result.mta)
+
+
+def test_dense_and_sparse_training_agree(monkeypatch):
+    from tljax.learn import fit as fit_module
+
+    _, traces, labels = make_data("adc | ade | bdc | bde", seed=10)
+    results = []
+    for density in (0.0, 1.1):  # 0.0: always dense; 1.1: always sparse
+        monkeypatch.setattr(fit_module, "SPARSE_DENSITY", density)
+        results.append(fit_mta(traces, labels, ALPHABET, max_depth=3))
+    assert results[0].mta == results[1].mta == MTA.parse("adc | ade | bdc | bde", ALPHABET)
+    assert results[0].depth_accuracies == results[1].depth_accuracies
+
+
+def test_grow_adds_a_missed_path_and_respects_trusted_labels():
+    from tljax.learn.fit import _grow
+
+    # Columns: 0 = "a" (held by negatives too), 1 = "bc" (positives 1 and 2 only).
+    values = np.asarray([[1, 0], [1, 1], [0, 1], [1, 0]], bool)
+    labels = np.asarray([False, True, True, False])
+    lengths = np.asarray([1, 2])
+    grown = _grow(values, labels, np.zeros((0,), np.int64), lengths, 0.3, trust_labels=True)
+    np.testing.assert_array_equal(grown, [1])
+    # A path worth fewer traces than its Occam cost is not added.
+    grown = _grow(values, labels, np.zeros((0,), np.int64), lengths, 1.5, trust_labels=True)
+    assert grown.size == 0

@@ -1,0 +1,478 @@
+"""``fit_mta``: learn a constraint's MTA from labelled traces, with the TLNN or the exact ILP.
+
+Both learners see the same node values (tljax.learn.features): for every trace and every prefix
+up to ``max_depth``, whether the prefix is a subsequence of the trace.
+
+* ``method="tlnn"`` (paper section 4.1.1): iterative deepening over depth ``1..max_depth``. At
+  each depth the TLNN output layer is trained (tljax.learn.tlnn) and the MTA is read off as the
+  prefixes whose weight exceeds 0.5. It is then pruned (a path is dropped, longest first, when
+  that does not lower the training accuracy) and grown (a path is added while one fixes more
+  traces than its Occam cost; with noise 0, never one that covers a negative). The search stops
+  at the first depth whose training accuracy reaches ``1 - noise - tolerance``; if no depth
+  does, the most accurate one (the shallowest on ties) is returned.
+* ``method="ilp"``: the smallest consistent set of paths by total length (tljax.learn.ilp); hard
+  constraints when ``noise == 0`` (falling back to the soft form if the labels are contradictory
+  or no MTA within ``max_depth`` fits them), soft ones with a cost per misclassified trace
+  otherwise.
+
+Compiled functions are cached per shape: trace sets are padded to a bucketed number of rows
+(a power of two, >= 256) and time steps (even up to 16, then multiples of 16), and the sparse
+training form pads its count of ones to a power of two, so fits on different targets of the same
+size reuse one compilation per depth.
+
+Which learner where (paper section 5.1 data, 6 letters, 1024 traces, 40 targets; numbers in the
+issue note): both reach ~0.998 test accuracy on clean labels and ~0.997-0.998 with 2% noise; the
+ILP is exact, so its recovery is the fair ceiling, and the TLNN came within one or two targets
+of it. The ILP was faster on clean labels (hard set cover, ~0.2 s) and 2-3x slower than the TLNN
+on noisy ones (soft form, ~1.1 s). The ILP's worst case is exponential (HiGHS time limit); the
+TLNN's cost is fixed per shape and grows with |Σ|^max_depth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tljax.learn import ilp as ilp_lib
+from tljax.learn.features import node_values, prefix_table
+from tljax.learn.tlnn import DEFAULT_INIT_LOGIT, SparseNodeValues, train_tlnn
+from tljax.logic.mta import MTA, validate_alphabet
+from tljax.logic.traces import strings_to_array
+
+METHODS = ("tlnn", "ilp")
+DEFAULT_MAX_TRACE_LEN = 64
+MAX_PREFIX_NODES = 200_000  # |Σ|^1 + ... + |Σ|^depth; beyond this the dense layers do not fit
+SPARSE_DENSITY = 0.05  # below this fraction of ones, train on the ones' coordinates
+INIT_JITTER = 0.01  # scale of the key-dependent jitter on the initial logits (tie-breaking)
+
+
+@dataclasses.dataclass(frozen=True)
+class TLNNConfig:
+    """Hyperparameters of the TLNN learner (defaults tuned on the paper's section 5.1 data).
+
+    Attributes:
+        num_steps: Adam steps per depth.
+        learning_rate: Adam step size.
+        occam: Occam pressure on clean labels, in traces per unit of path length: the penalty
+            ``λ Σ w_s |s|`` added to the mean cross-entropy uses ``λ = occam / N``, so that a
+            path is worth about the same number of explained traces whatever N is (0.3 is
+            λ ≈ 3e-4 at the paper's N = 1024).
+        noisy_occam: the same, used instead when ``noise > 0``: stronger, so that a long path
+            is not spent on explaining one or two flipped labels.
+        init_logit: initial output logit (sigmoid(-6) ~ 0.0025, DESIGN.md).
+        tolerance: deepening stops once train accuracy >= ``1 - noise - tolerance``.
+        prune: drop extracted paths that do not help the training accuracy.
+        grow: after pruning, add paths greedily while one pays for itself under the same Occam
+            trade-off the penalty expresses (see ``_grow``).
+    """
+
+    num_steps: int = 200
+    learning_rate: float = 0.2
+    occam: float = 0.3
+    noisy_occam: float = 0.7
+    init_logit: float = DEFAULT_INIT_LOGIT
+    tolerance: float = 0.002
+    prune: bool = True
+    grow: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What :func:`fit_mta` returns.
+
+    Attributes:
+        mta: the learned MTA (canonical), over the given alphabet.
+        depth: TLNN: the depth at which deepening stopped; ILP: the longest learned path.
+        train_accuracy: accuracy of ``mta`` on the training labels as given.
+        method: ``"tlnn"`` or ``"ilp"``.
+        fit_s: wall-clock seconds of the whole call, compilation excluded.
+        compile_s: seconds spent compiling in this call (0.0 when everything was cached).
+        depth_accuracies: TLNN: training accuracy at each depth tried, in order; ILP: ``()``.
+        optimal: ILP: whether HiGHS proved optimality; TLNN: None.
+    """
+
+    mta: MTA
+    depth: int
+    train_accuracy: float
+    method: str
+    fit_s: float
+    compile_s: float
+    depth_accuracies: tuple[float, ...] = ()
+    optimal: bool | None = None
+
+
+def fit_mta(
+    traces: Sequence[str] | np.ndarray | jax.Array,
+    labels: Sequence[bool] | np.ndarray | jax.Array,
+    alphabet: str,
+    *,
+    max_depth: int = 5,
+    method: str = "tlnn",
+    noise: float = 0.0,
+    key: int | jax.Array = 0,
+    max_trace_len: int = DEFAULT_MAX_TRACE_LEN,
+    config: TLNNConfig | None = None,
+    error_cost: float = 2.0,
+    time_limit_s: float = ilp_lib.DEFAULT_TIME_LIMIT_S,
+) -> FitResult:
+    """Learns the MTA of a constraint from labelled traces.
+
+    Args:
+        traces: N traces, either strings over ``alphabet`` or an int[N, T] array of letter
+            indices padded with -1. An empty trace is allowed (it contains no path, so a
+            positive empty trace is always misclassified). The same trace may appear with both
+            labels: that is treated as label noise and both copies
+            count as training examples.
+        labels: N booleans (``True`` = the trace satisfies the constraint). Ints are refused.
+        alphabet: the letters; index = position.
+        max_depth: the longest path the learner may use (the TLNN's number of layers).
+        method: ``"tlnn"`` or ``"ilp"``.
+        noise: expected fraction of wrong labels, in [0, 0.5). TLNN: lowers the accuracy needed
+            to stop deepening. ILP: ``> 0`` selects the soft form.
+        key: int seed or ``jax.random.key``; TLNN only (jitter on the initial logits), so the
+            result is a deterministic function of the key.
+        max_trace_len: longest trace accepted (the model's length).
+        config: TLNN hyperparameters; defaults to :class:`TLNNConfig()`.
+        error_cost: ILP soft form: cost of one misclassified trace, in units of path length.
+        time_limit_s: ILP: HiGHS time limit.
+
+    Returns:
+        A :class:`FitResult`.
+
+    Raises:
+        ValueError: unknown ``method``; bad ``alphabet``; ``max_depth``, ``noise`` or
+            ``max_trace_len`` out of range; an empty trace set; a letter outside the alphabet
+            (naming trace and position); a trace longer than ``max_trace_len``; a label that is
+            not a boolean; different numbers of traces and labels.
+    """
+    start = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    validate_alphabet(alphabet)
+    num_letters = len(alphabet)
+    if not isinstance(max_depth, int) or max_depth < 1:
+        raise ValueError(f"max_depth must be an int >= 1, got {max_depth!r}")
+    num_prefixes = sum(num_letters**length for length in range(1, max_depth + 1))
+    if num_prefixes > MAX_PREFIX_NODES:
+        raise ValueError(
+            f"max_depth={max_depth} with {num_letters} letters needs {num_prefixes} prefix nodes "
+            f"> {MAX_PREFIX_NODES}"
+        )
+    if not 0.0 <= noise < 0.5:
+        raise ValueError(f"noise must be in [0, 0.5), got {noise!r}")
+    if not isinstance(max_trace_len, int) or max_trace_len < 1:
+        raise ValueError(f"max_trace_len must be an int >= 1, got {max_trace_len!r}")
+    trace_array = validate_traces(traces, alphabet, max_trace_len)
+    label_array = validate_labels(labels, trace_array.shape[0])
+    config = TLNNConfig() if config is None else config
+
+    compile_s = 0.0
+    values, seconds = _node_values(trace_array, num_letters, max_depth)
+    compile_s += seconds
+    num_traces = trace_array.shape[0]
+    table = prefix_table(num_letters, max_depth)
+    strings = _prefix_strings(alphabet, max_depth)
+    host_values = np.asarray(values)[:num_traces]
+
+    if method == "ilp":
+        solution = ilp_lib.solve_occam_ilp(
+            host_values, label_array, table.lengths, soft=noise > 0,
+            error_cost=error_cost, time_limit_s=time_limit_s,
+        )
+        if not solution.soft and solution.columns.size == 0 and not solution.optimal:
+            solution = ilp_lib.solve_occam_ilp(
+                host_values, label_array, table.lengths, soft=True,
+                error_cost=error_cost, time_limit_s=time_limit_s,
+            )
+        columns = solution.columns
+        accuracy = _accuracy(host_values, label_array, columns)
+        mta = _columns_to_mta(columns, strings, alphabet, max_depth)
+        return FitResult(
+            mta=mta, depth=mta.depth, train_accuracy=accuracy, method="ilp",
+            fit_s=time.perf_counter() - start - compile_s, compile_s=compile_s,
+            optimal=solution.optimal,
+        )
+
+    key = jax.random.key(key) if isinstance(key, int) else key
+    padded_rows = values.shape[0]
+    labels_f = np.zeros((padded_rows,), np.float32)
+    labels_f[:num_traces] = label_array
+    mask = np.zeros((padded_rows,), np.float32)
+    mask[:num_traces] = 1.0
+    labels_f, mask = jnp.asarray(labels_f), jnp.asarray(mask)
+    sparse = host_values.mean() < SPARSE_DENSITY
+    if sparse:
+        one_rows, one_columns = np.nonzero(host_values)
+    else:
+        dense_values = values.astype(jnp.float32)
+    needed = 1.0 - noise - config.tolerance
+    occam = (config.noisy_occam if noise > 0 else config.occam) / num_traces
+    depth_keys = jax.random.split(key, max_depth)
+    tried: list[tuple[float, int, np.ndarray]] = []
+    for depth in range(1, max_depth + 1):
+        columns_here = table.columns_up_to(depth)
+        if sparse:
+            inside = one_columns < columns_here
+            node_input, nnz = _pad_sparse(one_rows[inside], one_columns[inside], padded_rows)
+        else:
+            node_input, nnz = dense_values[:, :columns_here], 0
+        train, seconds = _compiled_train(padded_rows, columns_here, nnz, config.num_steps)
+        compile_s += seconds
+        jitter = INIT_JITTER * jax.random.normal(depth_keys[depth - 1], (columns_here,))
+        result = train(
+            node_input, labels_f, mask,
+            jnp.asarray(table.lengths[:columns_here], jnp.float32),
+            jnp.float32(config.learning_rate), jnp.float32(occam),
+            jnp.float32(config.init_logit) + jitter,
+        )
+        columns = np.flatnonzero(np.asarray(result.logits) > 0.0)  # w > 0.5
+        if config.prune:
+            columns = _prune(host_values, label_array, columns, table.lengths)
+        if config.grow:
+            per_trace_occam = config.noisy_occam if noise > 0 else config.occam
+            columns = _grow(
+                host_values[:, :columns_here], label_array, columns, table.lengths,
+                per_trace_occam, trust_labels=noise == 0,
+            )
+        accuracy = _accuracy(host_values, label_array, columns)
+        tried.append((accuracy, depth, columns))
+        if accuracy >= needed:
+            break
+    best_accuracy, best_depth, best_columns = max(tried, key=lambda item: (item[0], -item[1]))
+    return FitResult(
+        mta=_columns_to_mta(best_columns, strings, alphabet, max_depth),
+        depth=best_depth, train_accuracy=best_accuracy, method="tlnn",
+        fit_s=time.perf_counter() - start - compile_s, compile_s=compile_s,
+        depth_accuracies=tuple(item[0] for item in tried),
+    )
+
+
+def validate_traces(
+    traces: Sequence[str] | np.ndarray | jax.Array, alphabet: str, max_trace_len: int
+) -> np.ndarray:
+    """Checks and encodes traces as int8[N, T] letter indices padded with -1.
+
+    Raises:
+        ValueError: an empty trace set, a letter outside the alphabet (naming trace and
+            position), a trace longer than ``max_trace_len``, or an array that is not int[N, T].
+    """
+    if isinstance(traces, (np.ndarray, jax.Array)):
+        array = np.asarray(traces)
+        if array.ndim != 2 or not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(
+                f"traces array must be int[N, T], got {array.dtype}{list(array.shape)}"
+            )
+        if array.shape[0] == 0:
+            raise ValueError("traces: empty trace set")
+        bad = np.argwhere((array < -1) | (array >= len(alphabet)))
+        if bad.size:
+            row, position = bad[0]
+            raise ValueError(
+                f"unknown letter index {int(array[row, position])} at position {position} of "
+                f"trace {row}; alphabet {alphabet!r} has {len(alphabet)} letters (-1 = padding)"
+            )
+        # A trace's length is one past its last letter (padding may sit anywhere after it).
+        last = array.shape[1] - np.argmax(array[:, ::-1] >= 0, axis=1)
+        lengths = np.where((array >= 0).any(axis=1), last, 0)
+        too_long = np.flatnonzero(lengths > max_trace_len)
+        if too_long.size:
+            row = int(too_long[0])
+            raise ValueError(
+                f"trace {row} has length {int(lengths[row])} > max_trace_len={max_trace_len}"
+            )
+        return array[:, : max(int(lengths.max()), 1)].astype(np.int8)
+    traces = list(traces)
+    if not traces:
+        raise ValueError("traces: empty trace set")
+    for row, trace in enumerate(traces):
+        if isinstance(trace, str) and len(trace) > max_trace_len:
+            raise ValueError(f"trace {row} has length {len(trace)} > max_trace_len={max_trace_len}")
+    return strings_to_array(traces, alphabet)
+
+
+def validate_labels(labels: Sequence[bool] | np.ndarray | jax.Array, num_traces: int) -> np.ndarray:
+    """Checks that there are ``num_traces`` boolean labels; returns bool[N].
+
+    Raises:
+        ValueError: a label that is not a bool (naming its index), or a count mismatch.
+    """
+    if isinstance(labels, (np.ndarray, jax.Array)):
+        array = np.asarray(labels)
+        if array.dtype != np.bool_:
+            raise ValueError(f"labels must be booleans, got an array of dtype {array.dtype}")
+        if array.ndim != 1:
+            raise ValueError(f"labels must be bool[N], got shape {list(array.shape)}")
+    else:
+        labels = list(labels)
+        for index, label in enumerate(labels):
+            if not isinstance(label, (bool, np.bool_)):
+                raise ValueError(f"label {index} must be a boolean, got {label!r}")
+        array = np.asarray(labels, bool)
+    if array.shape[0] != num_traces:
+        raise ValueError(f"labels: got {array.shape[0]} labels for {num_traces} traces")
+    return array
+
+
+def _bucket_rows(num_traces: int) -> int:
+    return max(256, 1 << (num_traces - 1).bit_length())
+
+
+def _node_values(traces: np.ndarray, num_letters: int, depth: int) -> tuple[jax.Array, float]:
+    """bool[N_pad, P] node values of the padded trace set, and the seconds spent compiling."""
+    num_traces, length = traces.shape
+    # Even lengths up to 16 (the paper's traces are <= 10), then multiples of 16 (RL traces):
+    # few shapes, so few compilations, and little scan time wasted on padding.
+    step = 2 if length <= 16 else 16
+    rows, columns = _bucket_rows(num_traces), max(2, -(-length // step) * step)
+    padded = np.full((rows, columns), -1, np.int8)
+    padded[:num_traces, :length] = traces
+    compute, seconds = _compiled_node_values(rows, columns, num_letters, depth)
+    return compute(jnp.asarray(padded)), seconds
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_node_values_cached(rows: int, columns: int, num_letters: int, depth: int):
+    fn = jax.jit(lambda t: node_values(t, num_letters=num_letters, depth=depth))
+    start = time.perf_counter()
+    compiled = fn.lower(jax.ShapeDtypeStruct((rows, columns), jnp.int8)).compile()
+    return compiled, time.perf_counter() - start
+
+
+def _compiled_node_values(rows: int, columns: int, num_letters: int, depth: int):
+    hits = _compiled_node_values_cached.cache_info().hits
+    compiled, seconds = _compiled_node_values_cached(rows, columns, num_letters, depth)
+    fresh = _compiled_node_values_cached.cache_info().hits == hits
+    return compiled, (seconds if fresh else 0.0)
+
+
+def _pad_sparse(
+    rows: np.ndarray, columns: np.ndarray, num_traces: int
+) -> tuple[SparseNodeValues, int]:
+    """Pads the ones' coordinates to a power-of-two count (>= 4096), so shapes repeat."""
+    nnz = max(4096, 1 << max(int(rows.size) - 1, 0).bit_length())
+    padded_rows = np.full((nnz,), num_traces, np.int32)  # out of range: dropped by segment_sum
+    padded_columns = np.zeros((nnz,), np.int32)
+    padded_rows[: rows.size] = rows
+    padded_columns[: columns.size] = columns
+    values = SparseNodeValues(
+        rows=jnp.asarray(padded_rows), columns=jnp.asarray(padded_columns), num_traces=num_traces
+    )
+    return values, nnz
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_train_cached(rows: int, columns: int, nnz: int, num_steps: int):
+    """Compiled TLNN training for one shape; ``nnz == 0`` means dense node values."""
+    f32 = jnp.float32
+    fn = jax.jit(
+        lambda values, labels, mask, lengths, lr, occam, init: train_tlnn(
+            values, labels, mask, lengths,
+            num_steps=num_steps, learning_rate=lr, occam=occam, init_logit=init,
+        )
+    )
+    if nnz:
+        value_shape = SparseNodeValues(
+            rows=jax.ShapeDtypeStruct((nnz,), jnp.int32),
+            columns=jax.ShapeDtypeStruct((nnz,), jnp.int32),
+            num_traces=rows,
+        )
+    else:
+        value_shape = jax.ShapeDtypeStruct((rows, columns), f32)
+    shapes = (
+        value_shape, jax.ShapeDtypeStruct((rows,), f32),
+        jax.ShapeDtypeStruct((rows,), f32), jax.ShapeDtypeStruct((columns,), f32),
+        jax.ShapeDtypeStruct((), f32), jax.ShapeDtypeStruct((), f32),
+        jax.ShapeDtypeStruct((columns,), f32),
+    )
+    start = time.perf_counter()
+    compiled = fn.lower(*shapes).compile()
+    return compiled, time.perf_counter() - start
+
+
+def _compiled_train(rows: int, columns: int, nnz: int, num_steps: int):
+    hits = _compiled_train_cached.cache_info().hits
+    compiled, seconds = _compiled_train_cached(rows, columns, nnz, num_steps)
+    fresh = _compiled_train_cached.cache_info().hits == hits
+    return compiled, (seconds if fresh else 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _prefix_strings(alphabet: str, depth: int) -> list[str]:
+    return prefix_table(len(alphabet), depth).strings(alphabet)
+
+
+def _accuracy(values: np.ndarray, labels: np.ndarray, columns: np.ndarray) -> float:
+    predicted = values[:, columns].any(axis=1) if columns.size else np.zeros_like(labels)
+    return float(np.mean(predicted == labels))
+
+
+def _prune(
+    values: np.ndarray, labels: np.ndarray, columns: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:
+    """Drops columns, longest first, whose removal does not lower the training accuracy.
+
+    Keeps a per-trace count of chosen columns covering it, so each candidate costs O(N).
+    """
+    order = columns[np.argsort(-lengths[columns], kind="stable")]
+    cover = values[:, order].sum(axis=1).astype(np.int64)  # [N]
+    sign = np.where(labels, -1, 1)  # uncovering a positive costs one, a negative gains one
+    kept = []
+    for column in order:
+        holds = values[:, column]
+        gain = int(np.sum(sign[holds & (cover == 1)]))
+        if gain >= 0:
+            cover -= holds
+        else:
+            kept.append(column)
+    return np.sort(np.asarray(kept, np.int64))
+
+
+def _grow(
+    values: np.ndarray,
+    labels: np.ndarray,
+    columns: np.ndarray,
+    lengths: np.ndarray,
+    occam: float,
+    *,
+    trust_labels: bool,
+    max_rounds: int = 64,
+) -> np.ndarray:
+    """Adds columns greedily while the best one has ``gain > occam * |s|``.
+
+    ``gain`` is the net number of training traces a column would fix: misclassified positives it
+    covers minus the uncovered negatives it would cover. With ``trust_labels`` (noise 0) a
+    column that would cover any uncovered negative is never added. The threshold is the TLNN's
+    own Occam penalty in trace units (λ N |s|). Thresholding a trained TLNN can miss a path
+    whose positives are few: their push is shared by the many long subsequences that only those
+    traces hold, so no single weight crosses 0.5. Ties go to the shorter, then the lower, column.
+    """
+    kept = list(columns)
+    cover = values[:, columns].any(axis=1) if columns.size else np.zeros(labels.shape, bool)
+    for _ in range(max_rounds):
+        missed = labels & ~cover
+        if not missed.any():
+            break
+        free_negatives = ~labels & ~cover
+        broken = values[free_negatives].sum(axis=0, dtype=np.int64)
+        gain = values[missed].sum(axis=0, dtype=np.int64) - broken
+        score = gain - occam * lengths[: values.shape[1]]
+        if trust_labels:
+            score = np.where(broken > 0, -np.inf, score)
+        best = int(np.argmax(score))  # argmax takes the first maximum: the shorter column
+        if score[best] <= 0:
+            break
+        kept.append(best)
+        cover |= values[:, best]
+    return np.sort(np.asarray(kept, np.int64))
+
+
+def _columns_to_mta(columns: np.ndarray, strings: list[str], alphabet: str, max_depth: int) -> MTA:
+    paths = [strings[c] for c in columns]
+    # max_paths is a capacity of the fixed encoding; a learned set may exceed the default 16.
+    return MTA.from_paths(paths, alphabet, max_depth=max_depth, max_paths=max(16, len(paths)))
