@@ -1,0 +1,65 @@
+"""Shield Q-network: shapes, range, per-graph independence of the batched jraph GNN, task value."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tljax.networks import PathGCN, PathGNN, PathLSTM, ShieldQNetwork, suffix_graphs, task_value
+
+SUFFIXES = jnp.array(
+    [[[0, 1, 2, -1, -1], [3, -1, -1, -1, -1]], [[2, 1, 0, 3, 3], [-1, -1, -1, -1, -1]]], jnp.int8
+)
+
+
+@pytest.mark.parametrize("encoder", ["gnn"])  # the encoders alone are tested per graph below
+def test_shield_q_shapes_and_range(encoder):
+    net = ShieldQNetwork(num_actions=4, num_letters=4, path_encoder=encoder, features=8, hidden=16,
+                         obs_features=16)  # fmt: skip
+    obs = jax.random.bernoulli(jax.random.key(0), 0.2, (2, 7, 7, 6)).astype(jnp.uint8)
+    params = jax.jit(net.init)(jax.random.key(1), obs, SUFFIXES)
+    q = jax.jit(net.apply)(params, obs, SUFFIXES)
+    chex.assert_shape(q, (2, 2, 4))
+    chex.assert_tree_all_finite(q)
+    assert bool(jnp.all((q > 0) & (q < 1)))
+    # Different paths get different values for the same observation.
+    assert not np.allclose(q[0, 0], q[0, 1])
+
+
+@pytest.mark.parametrize("module", [PathGNN(5, 8), PathGCN(5, 8), PathLSTM(5, 8)])
+def test_path_encoders_are_per_graph(module):
+    """Batching graphs in one GraphsTuple must not leak messages between them."""
+    flat = SUFFIXES.reshape(-1, 5)
+    params = jax.jit(module.init)(jax.random.key(0), flat)
+    apply = jax.jit(module.apply)
+    together = apply(params, flat)
+    alone = jnp.stack([apply(params, flat[i : i + 1])[0] for i in range(flat.shape[0])])
+    np.testing.assert_allclose(together, alone, rtol=1e-5, atol=1e-6)
+    # The order of letters matters ("ab" != "ba").
+    ab = apply(params, jnp.array([[0, 1, -1, -1, -1], [1, 0, -1, -1, -1], *flat[2:]], jnp.int8))
+    assert not np.allclose(ab[0], ab[1])
+
+
+def test_suffix_graph_masks_padding():
+    graph, mask = suffix_graphs(jnp.array([[0, 1, -1]], jnp.int8), 2, bidirectional=True)
+    np.testing.assert_array_equal(mask, [True, True, False])
+    chex.assert_shape(graph.nodes, (3, 2 + 3))
+    live = np.asarray(graph.edges.sum(-1))
+    senders, receivers = np.asarray(graph.senders), np.asarray(graph.receivers)
+    for s, r, e in zip(senders, receivers, live, strict=True):
+        assert e == (1.0 if s < 2 and r < 2 else 0.0)
+    assert graph.nodes[2].sum() == 0  # the padding node carries no features
+
+
+def test_task_value_max_over_valid_paths():
+    path_q = jnp.array([[[0.1, 0.9], [0.5, 0.2], [0.99, 0.99]]])
+    valid = jnp.array([[True, True, False]])
+    np.testing.assert_allclose(task_value(path_q, valid), [[0.5, 0.9]])
+    np.testing.assert_allclose(task_value(path_q, jnp.zeros_like(valid)), [[0.0, 0.0]])
+
+
+def test_unknown_encoder_raises():
+    net = ShieldQNetwork(num_actions=4, num_letters=4, path_encoder="mlp")
+    with pytest.raises(ValueError, match="path_encoder"):
+        net.init(jax.random.key(0), jnp.zeros((1, 7, 7, 6)), SUFFIXES[:1])

@@ -1,0 +1,145 @@
+"""End-to-end shield pre-training on a tiny toy grid: learning signal, chunk invariance, resume,
+no retrace, checkpoints and the evaluate-shield command."""
+
+import json
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tljax.agents import checkpoint
+from tljax.agents.config import PretrainConfig, with_ablation
+from tljax.agents.pretrain import make_train
+
+TINY = PretrainConfig(
+    env="Toy-4x4-3",
+    num_envs=8,
+    max_episode_steps=6,
+    layout_pool_size=0,
+    max_paths=2,
+    max_depth=3,
+    max_num_paths=1,
+    top_level=2,
+    buffer_capacity=2048,
+    batch_size=32,
+    learning_starts=64,
+    learning_rate=2e-3,
+    epsilon_decay_iterations=300,
+    her_episodes_per_iteration=2,
+    features=16,
+    obs_features=32,
+    hidden=32,
+    eval_every=50,
+    eval_episodes=128,
+    lower_level_fraction=0.0,
+    total_iterations=400,
+    chunk_iterations=50,
+    minutes=None,
+)
+CHUNK = 50
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    return make_train(TINY)
+
+
+@pytest.fixture(scope="module")
+def chunk(trainer):
+    return jax.jit(chex.assert_max_traces(trainer.make_chunk(CHUNK), n=1))
+
+
+@pytest.fixture(scope="module")
+def trained(trainer, chunk):
+    """States after each chunk and the stacked metrics of an uninterrupted 400-iteration run."""
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    states, metrics = [state], []
+    for _ in range(TINY.total_iterations // CHUNK):
+        state, m = chunk(state, jnp.int32(CHUNK))
+        states.append(state)
+        metrics.append(m)
+    return states, jax.tree.map(lambda *x: np.concatenate(x), *metrics)
+
+
+def test_learning_signal_and_finite_params(trained):
+    states, metrics = trained
+    final = states[-1]
+    chex.assert_tree_all_finite(final.params)
+    assert int(final.updates) > 0
+    evals = metrics.eval_success[metrics.eval_success >= 0]
+    levels = metrics.eval_level[metrics.eval_success >= 0]
+    level1 = evals[levels == 1]
+    assert len(level1) >= 2
+    # Level-1 success rises (the first evaluation runs after 50 iterations, near-random).
+    assert level1.max() > level1[0] + 0.1, level1
+    assert np.isfinite(metrics.loss).all()
+
+
+def test_chunk_size_invariance(trainer, chunk, trained):
+    """Chunks of 20 + 30 iterations give bit-for-bit the state of one chunk of 50."""
+    states, _ = trained
+    state = states[3]
+    state, m1 = chunk(state, jnp.int32(20))
+    assert int(state.iteration) == 3 * CHUNK + 20
+    assert (np.asarray(m1.level)[20:] == -1).all()  # skipped tail of the chunk
+    state, _ = chunk(state, jnp.int32(30))
+    chex.assert_trees_all_equal(
+        jax.random.key_data(state.key), jax.random.key_data(states[4].key)
+    )
+    chex.assert_trees_all_equal(state.params, states[4].params)
+    chex.assert_trees_all_equal(state.replay, states[4].replay)
+
+
+def test_resume_equivalence_and_no_retrace(trainer, chunk, trained, tmp_path):
+    """Save mid-run, restore into a fresh template, continue: same final params as unbroken."""
+    states, _ = trained
+    directory = str(tmp_path / "ckpt")
+    checkpoint.save(directory, states[2], {"config": TINY.to_dict(), "level": 1})
+    template = jax.eval_shape(trainer.init, jax.random.key(0))
+    restored = checkpoint.restore_state(directory, template)
+    chex.assert_trees_all_equal(
+        jax.tree.map(jnp.asarray, checkpoint.keys_to_data(restored)),
+        checkpoint.keys_to_data(states[2]),
+    )
+    state = restored
+    for _ in range(len(states) - 3):
+        # chex.assert_max_traces(n=1): no retrace on a restored state or another count.
+        state, _ = chunk(state, jnp.int32(CHUNK))
+    chex.assert_trees_all_equal(state.params, states[-1].params)
+    chex.assert_trees_all_equal(state.target_params, states[-1].target_params)
+    if hasattr(chunk, "_cache_size"):  # nor a second executable (committed vs host arrays)
+        assert chunk._cache_size() == 1
+    assert int(state.level) == int(states[-1].level)
+
+
+def test_evaluate_shield_cli(trained, tmp_path, capsys):
+    from tljax.__main__ import main
+
+    states, metrics = trained
+    out = tmp_path / "run"
+    checkpoint.save(str(out / "checkpoints"), states[-1], {"config": TINY.to_dict(), "level": 1})
+    args = ["evaluate-shield", "--checkpoint", str(out), "--level", "1", "--episodes", "128"]
+    assert main([*args, "--seed", "3"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    result = json.loads(line)
+    assert result["level"] == 1 and result["episodes"] == 128
+    assert 0.0 <= result["success_rate"] <= 1.0
+    # The saved shield does better than the first in-loop evaluation (after 50 iterations).
+    first = metrics.eval_success[metrics.eval_success >= 0][0]
+    assert result["success_rate"] > first + 0.1, (result, first)
+    assert main(["evaluate-shield", "--checkpoint", str(tmp_path / "none")]) == 2
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="num_envs"):
+        TINY.replace(num_envs=0)
+    with pytest.raises(ValueError, match="loss"):
+        TINY.replace(loss="l1")
+    with pytest.raises(ValueError, match="unknown config field"):
+        PretrainConfig.from_dict({"num_env": 3})
+    with pytest.raises(ValueError, match="ablation"):
+        with_ablation(TINY, "nogate")
+    assert with_ablation(TINY, "noher").her is False
+    assert with_ablation(TINY, "lstm").path_encoder == "lstm"

@@ -1,0 +1,134 @@
+"""Orbax checkpoints of shield pre-training: the full train state, the params alone, and metadata.
+
+A checkpoint directory (``--out``, default ``runs/letter-shield/``) holds orbax steps named by
+iteration, each with three items:
+
+* ``state``: the whole :class:`~tljax.agents.pretrain.TrainState` (params, target params,
+  optimiser, replay, envs, keys, counters, level), for bit-exact ``--resume``;
+* ``params``: the online network parameters alone, restorable without a template
+  (``evaluate-shield`` and the online phase read only this);
+* ``meta``: JSON with the config, the iteration and the level.
+
+Typed PRNG keys are stored as their raw ``uint32`` key data and wrapped again on restore.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+
+def _is_key(x: Any) -> bool:
+    # Works for arrays and for jax.ShapeDtypeStruct templates (from jax.eval_shape).
+    dtype = getattr(x, "dtype", None)
+    return dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+
+
+def keys_to_data(tree: Any) -> Any:
+    """Replaces every typed PRNG key leaf by its ``uint32`` key data."""
+    return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+
+
+def _key_impl(template: Any) -> Any:
+    if isinstance(template, jax.Array):
+        return jax.random.key_impl(template)
+    return template.dtype._impl  # ShapeDtypeStruct of a key dtype carries its impl
+
+
+def data_to_keys(tree: Any, template: Any) -> Any:
+    """Inverse of :func:`keys_to_data`, using ``template`` to know which leaves were keys."""
+    return jax.tree.map(
+        # Through numpy: orbax returns committed arrays, which a jitted function would
+        # compile anew for (not a retrace, a second executable); host arrays are uncommitted.
+        lambda t, x: jax.random.wrap_key_data(jnp.asarray(np.asarray(x)), impl=_key_impl(t))
+        if _is_key(t)
+        else jnp.asarray(np.asarray(x), t.dtype),
+        template,
+        tree,
+    )
+
+
+def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+    )
+    return ocp.CheckpointManager(
+        os.path.abspath(directory), options=options, item_names=("state", "params", "meta")
+    )
+
+
+def save(directory: str, state: Any, meta: dict[str, Any]) -> int:
+    """Saves ``state`` (a TrainState) under step ``int(state.iteration)``.
+
+    Args:
+        directory: checkpoint root.
+        state: the train state.
+        meta: JSON-ready metadata (config, level, ...).
+
+    Returns:
+        The step written.
+    """
+    step = int(state.iteration)
+    with _manager(directory) as manager:
+        manager.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(keys_to_data(state)),
+                params=ocp.args.StandardSave(state.params),
+                meta=ocp.args.JsonSave({**meta, "iteration": step}),
+            ),
+            force=True,
+        )
+        manager.wait_until_finished()
+    return step
+
+
+def latest_step(directory: str) -> int | None:
+    """The newest step in ``directory``, or None when it holds no checkpoint."""
+    if not os.path.isdir(directory):
+        return None
+    with _manager(directory) as manager:
+        return manager.latest_step()
+
+
+def restore_state(directory: str, template: Any, step: int | None = None) -> Any:
+    """Restores a full TrainState shaped like ``template`` (e.g. ``jax.eval_shape(init, key)``).
+
+    Raises:
+        ValueError: ``directory`` holds no checkpoint.
+    """
+    step = latest_step(directory) if step is None else step
+    if step is None:
+        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    shapes = jax.eval_shape(keys_to_data, template)
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), shapes)
+    with _manager(directory) as manager:
+        restored = manager.restore(
+            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
+        )
+    return data_to_keys(restored["state"], template)
+
+
+def restore_params(directory: str, step: int | None = None) -> tuple[Any, dict[str, Any]]:
+    """Restores ``(params, meta)`` without a template (params as nested dicts of arrays).
+
+    Raises:
+        ValueError: ``directory`` holds no checkpoint.
+    """
+    step = latest_step(directory) if step is None else step
+    if step is None:
+        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    with _manager(directory) as manager:
+        restored = manager.restore(
+            step,
+            args=ocp.args.Composite(
+                params=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()
+            ),
+        )
+    params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), restored["params"])
+    return params, dict(restored["meta"])

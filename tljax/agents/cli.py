@@ -1,0 +1,151 @@
+"""Subcommands ``pretrain`` and ``evaluate-shield`` of ``python -m tljax``.
+
+``python -m tljax pretrain`` trains the Letter shield with the embedded default config
+(:func:`tljax.agents.config.default_config`), saving orbax checkpoints, ``log.csv`` and
+``results.json`` in ``--out`` (default ``runs/letter-shield/``), and prints held-out success per
+level. ``python -m tljax evaluate-shield --checkpoint DIR --env Letter-7x7 --level K --episodes N
+--seed S`` prints one JSON line with the greedy success rate on fresh layouts and fresh tasks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from tljax.agents.config import ABLATIONS, PretrainConfig, default_config, with_ablation
+
+
+def register(subparsers) -> None:
+    """Adds ``pretrain`` and ``evaluate-shield`` to an argparse subparsers object."""
+    p = subparsers.add_parser("pretrain", help="pre-train the shield (DQN + temporal-logic HER)")
+    p.add_argument("--env", default=None,
+                   help="Letter-7x7 (default), Maze-11x11, ...; overrides the config file's")
+    p.add_argument("--config", metavar="FILE", help="JSON object of PretrainConfig fields")
+    p.add_argument("--out", default=None, help="output dir (default runs/<letter|maze>-shield/)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    p.add_argument("--ablation", choices=ABLATIONS, default="none")
+    p.add_argument("--minutes", type=float, default=None, help="training wall-clock budget")
+    p.add_argument("--total-iterations", type=int, default=None)
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--chunk-iterations", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--final-episodes", type=int, default=500)
+    p.add_argument("--no-progress", action="store_true", help="hide the tqdm bar")
+    p.set_defaults(func=run_pretrain)
+
+    e = subparsers.add_parser("evaluate-shield", help="success rate of a saved shield")
+    e.add_argument("--checkpoint", required=True, help="a pretrain --out dir or its checkpoints/")
+    e.add_argument("--env", default=None, help="env name (default: the checkpoint's)")
+    e.add_argument("--level", type=int, default=5, help="path length of the test tasks")
+    e.add_argument("--episodes", type=int, default=500)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--max-num-paths", type=int, default=None,
+                   help="most paths per test task (default: the training range)")
+    e.set_defaults(func=run_evaluate)
+
+
+def build_config(args: argparse.Namespace) -> PretrainConfig:
+    """The config that ``pretrain`` flags describe (file, then ablation, then overrides)."""
+    if args.config:
+        config = PretrainConfig.from_json(args.config)
+        if args.env is not None:
+            config = config.replace(env=args.env)
+    else:
+        config = default_config(args.env or "Letter-7x7")
+    config = with_ablation(config, args.ablation)
+    overrides = {
+        "minutes": args.minutes,
+        "total_iterations": args.total_iterations,
+        "num_envs": args.num_envs,
+        "chunk_iterations": args.chunk_iterations,
+        "seed": args.seed,
+    }
+    return config.replace(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def run_pretrain(args: argparse.Namespace) -> int:
+    """Runs ``pretrain``; prints the results JSON (one line) and a per-level table."""
+    from tljax.agents.runner import pretrain
+
+    try:
+        config = build_config(args)
+    except ValueError as error:
+        print(f"pretrain: {error}", file=sys.stderr)
+        return 2
+    out = args.out or os.path.join("runs", f"{config.env.split('-')[0].lower()}-shield")
+    if args.ablation != "none" and args.out is None:
+        out = f"{out}-{args.ablation}"
+    results = pretrain(
+        config, out, resume=args.resume, progress=not args.no_progress,
+        final_episodes=args.final_episodes,
+    )  # fmt: skip
+    print(json.dumps(results))
+    print("held-out success per level (fresh layouts, fresh random tasks):")
+    single = results["success_per_level_single_path"]
+    for level, rate in results["success_per_level"].items():
+        print(f"  level {level}: {rate:.3f}  (single-path tasks: {single[level]:.3f})")
+    return 0
+
+
+def evaluate_checkpoint(
+    checkpoint_dir: str,
+    *,
+    env: str | None,
+    level: int,
+    episodes: int,
+    seed: int,
+    max_num_paths: int | None = None,
+) -> dict:
+    """Success rate of the shield saved in ``checkpoint_dir`` (a pretrain out dir or its
+    ``checkpoints/``) on fresh layouts and fresh random tasks of ``level``.
+
+    Raises:
+        ValueError: no checkpoint, or a level outside ``1..max_depth``.
+    """
+    import jax
+
+    from tljax.agents import checkpoint
+    from tljax.agents.pretrain import make_train
+    from tljax.agents.runner import evaluate_levels
+
+    nested = os.path.join(checkpoint_dir, "checkpoints")
+    directory = nested if os.path.isdir(nested) else checkpoint_dir
+    params, meta = checkpoint.restore_params(directory)
+    config = PretrainConfig.from_dict(meta["config"])
+    if env is not None:
+        config = config.replace(env=env)
+    if not 1 <= level <= config.max_depth:
+        raise ValueError(f"level must be in 1..{config.max_depth}, got {level}")
+    if episodes <= 0:
+        raise ValueError(f"episodes must be positive, got {episodes}")
+    trainer = make_train(config.replace(layout_pool_size=0))
+    key = jax.random.key(seed)
+    if max_num_paths is not None and not 1 <= max_num_paths <= config.max_paths:
+        raise ValueError(f"max_num_paths must be in 1..{config.max_paths}, got {max_num_paths}")
+    success = evaluate_levels(trainer, params, key, (level,), episodes, max_num_paths)[level]
+    return {
+        "checkpoint": checkpoint_dir,
+        "iteration": meta.get("iteration"),
+        "env": config.env,
+        "level": level,
+        "episodes": episodes,
+        "seed": seed,
+        "max_num_paths": max_num_paths or config.max_num_paths,
+        "success_rate": round(success, 4),
+    }
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Runs ``evaluate-shield``; prints one JSON line."""
+    try:
+        result = evaluate_checkpoint(
+            args.checkpoint, env=args.env, level=args.level, episodes=args.episodes,
+            seed=args.seed, max_num_paths=args.max_num_paths,
+        )  # fmt: skip
+    except ValueError as error:
+        print(f"evaluate-shield: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0

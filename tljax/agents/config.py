@@ -1,0 +1,159 @@
+"""Configuration of shield pre-training: a frozen dataclass built from defaults, JSON or flags."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+from tljax.agents.dqn import LOSSES
+from tljax.networks.shield import PATH_ENCODERS
+
+ABLATIONS = ("none", "gnn2", "lstm", "noher")
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainConfig:
+    """Everything that fixes a pre-training run (shapes, counts and hyperparameters).
+
+    Iterations: one iteration steps every env once, stores the transitions (and HER episodes)
+    and does ``updates_per_iteration`` gradient steps. ``env_steps = iteration * num_envs``.
+    """
+
+    env: str = "Letter-7x7"
+    seed: int = 0
+    # Environment loop.
+    num_envs: int = 32
+    max_episode_steps: int = 64  # time limit: a truncation (bootstrapped), never a termination
+    layout_pool_size: int = 8192  # training resets draw from this many pre-sampled layouts
+    # Tasks.
+    max_paths: int = 2  # the net is per path, so any max_paths works at inference
+    max_depth: int = 5
+    min_paths: int = 1
+    max_num_paths: int = 2
+    # Curriculum: level k samples paths of length k; level top_level + 1 is the mixed phase.
+    start_level: int = 1
+    top_level: int = 5
+    promote_threshold: float = 0.8
+    mixed_phase: bool = True
+    holdout: bool = True  # train without, test only on, held-out paths (tljax.agents.curriculum)
+    lower_level_fraction: float = 0.2  # share of level-k training tasks with lengths 1..k
+    mixed_lower_fraction: float = 0.5  # mixed phase: this share has lengths 1..top, rest top
+    # Replay and DQN.
+    buffer_capacity: int = 32768
+    batch_size: int = 128
+    updates_per_iteration: int = 1
+    learning_starts: int = 2048  # transitions in replay before the first update
+    learning_rate: float = 5e-4
+    max_grad_norm: float = 10.0
+    gamma: float = 0.95
+    target_tau: float = 0.01  # Polyak step of the target network per update
+    loss: str = "bce"
+    huber_delta: float = 1.0
+    double_dqn: bool = False  # True costs one more forward pass per update
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.05
+    epsilon_decay_iterations: int = 20000
+    # Temporal-logic HER.
+    her: bool = True
+    her_episodes_per_iteration: int = 4
+    # Network.
+    path_encoder: str = "gnn"
+    features: int = 32
+    obs_features: int = 128
+    hidden: int = 128
+    gnn_rounds: int = 2
+    # Evaluation inside jit.
+    eval_every: int = 500  # iterations
+    eval_episodes: int = 128
+    # Host loop (does not change the result of an iteration).
+    total_iterations: int = 200_000
+    chunk_iterations: int = 250
+    minutes: float | None = 27.0  # + compile and final evaluation: about 30 min in all
+
+    def __post_init__(self):
+        positive = (
+            "num_envs", "max_episode_steps", "max_paths", "max_depth", "buffer_capacity",
+            "batch_size", "updates_per_iteration", "eval_every", "eval_episodes",
+            "chunk_iterations", "top_level", "features", "obs_features", "hidden", "gnn_rounds",
+        )  # fmt: skip
+        for name in positive:
+            if int(getattr(self, name)) <= 0:
+                value = getattr(self, name)
+                raise ValueError(f"config field {name!r} must be positive, got {value}")
+        if not 1 <= self.top_level <= self.max_depth:
+            raise ValueError(
+                f"config field 'top_level' must be in 1..max_depth, got {self.top_level}"
+            )
+        if not 1 <= self.start_level <= self.top_level + 1:
+            raise ValueError(f"config field 'start_level' out of range: {self.start_level}")
+        if not 1 <= self.min_paths <= self.max_num_paths <= self.max_paths:
+            raise ValueError(
+                "config fields need 1 <= min_paths <= max_num_paths <= max_paths, got "
+                f"{self.min_paths}, {self.max_num_paths}, {self.max_paths}"
+            )
+        if self.loss not in LOSSES:
+            raise ValueError(f"config field 'loss' must be one of {LOSSES}, got {self.loss!r}")
+        if self.path_encoder not in PATH_ENCODERS:
+            raise ValueError(
+                f"config field 'path_encoder' must be one of {PATH_ENCODERS}, "
+                f"got {self.path_encoder!r}"
+            )
+        if self.her_episodes_per_iteration > self.num_envs:
+            raise ValueError("config field 'her_episodes_per_iteration' must be <= num_envs")
+        inserts = self.num_envs + self.her_episodes_per_iteration * self.max_episode_steps
+        if inserts > self.buffer_capacity:
+            raise ValueError(
+                f"config field 'buffer_capacity' ({self.buffer_capacity}) is smaller than one "
+                f"iteration's inserts ({inserts})"
+            )
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> PretrainConfig:
+        """A config from a dict of field values (unknown names raise ValueError)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
+        return cls(**values)
+
+    @classmethod
+    def from_json(cls, path: str) -> PretrainConfig:
+        """A config from a JSON file holding an object of field values."""
+        with open(path) as f:
+            values = json.load(f)
+        if not isinstance(values, dict):
+            raise ValueError(f"config file {path} must hold a JSON object")
+        return cls.from_dict(values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Field values as a JSON-ready dict."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> PretrainConfig:
+        """A copy with some fields changed (the original is never mutated)."""
+        return dataclasses.replace(self, **changes)
+
+
+def with_ablation(config: PretrainConfig, ablation: str) -> PretrainConfig:
+    """The config of an ablation: ``none``, ``gnn2`` (GCN encoder), ``lstm``, ``noher``.
+
+    Raises:
+        ValueError: unknown ablation name.
+    """
+    if ablation == "none":
+        return config
+    if ablation in ("gnn2", "lstm"):
+        return config.replace(path_encoder=ablation)
+    if ablation == "noher":
+        return config.replace(her=False)
+    raise ValueError(f"ablation must be one of {ABLATIONS}, got {ablation!r}")
+
+
+def default_config(env: str = "Letter-7x7") -> PretrainConfig:
+    """The embedded default config for an env name (Letter or Maze)."""
+    if env.startswith("Maze"):
+        return PretrainConfig(env=env, max_episode_steps=128, epsilon_decay_iterations=40000)
+    return PretrainConfig(env=env)

@@ -1,0 +1,570 @@
+"""Offline shield pre-training: DQN with temporal-logic HER and a curriculum, as one lax.scan.
+
+``make_train(config)`` returns a :class:`Trainer` of pure functions. One *iteration* (``step``):
+
+1. act in all ``num_envs`` envs, epsilon-greedy on the task value ``max_paths Q_s``;
+2. step the envs, progress each task on the entered letter; an episode ends on success (a
+   termination) or at ``max_episode_steps`` (a truncation); store every transition;
+3. relabel up to ``her_episodes_per_iteration`` of the episodes that just ended unsuccessfully
+   (:mod:`tljax.agents.her`) and store their valid prefix;
+4. reset finished envs with a fresh layout and a task of the current level;
+5. one or more DQN updates on uniform replay samples (per-path targets, :mod:`tljax.agents.dqn`),
+   Polyak target update;
+6. every ``eval_every`` iterations, evaluate greedily on fresh layouts and fresh random tasks of
+   the current level, and promote the level when success exceeds ``promote_threshold``.
+
+With ``config.holdout`` (default) training tasks and HER relabels never contain a held-out path
+and test tasks consist of held-out paths only (:mod:`tljax.agents.curriculum`), so evaluation is
+on tasks the shield never trained on (for levels >= 2).
+
+Everything, keys included, lives in :class:`TrainState`, so running ``n`` iterations in chunks of
+any size gives the same state, and a checkpointed state resumes bit-exactly.
+
+Cost note: a finished env's reset is computed for *every* env each iteration and selected with
+``jnp.where`` (a vmapped ``cond`` would run both branches anyway).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from tljax.agents.config import PretrainConfig
+from tljax.agents.curriculum import held_out, sample_test_task, sample_training_task
+from tljax.agents.dqn import path_status, reach_target, td_loss
+from tljax.agents.her import relabel_episode
+from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
+from tljax.logic import TaskState, progress, remaining_suffixes, satisfied
+from tljax.networks.shield import ShieldQNetwork, task_value
+
+
+def make_env(name: str, max_episode_steps: int):
+    """``(env, params)`` for pre-training on a named env.
+
+    ``Toy-<size>x<size>-<letters>`` gives :mod:`tljax.agents.toy_env`; any other name goes to
+    ``tljax.envs.make`` with the env's own time limit set to ``max_episode_steps`` and, for the
+    Maze, ``terminate_on_target`` off (the offline task replaces the env reward).
+
+    Raises:
+        ValueError: a malformed Toy name (other names are checked by ``tljax.envs.make``).
+    """
+    if name.startswith("Toy"):
+        from tljax.agents.toy_env import make_toy
+
+        try:
+            _, grid, letters = name.split("-")
+            size = int(grid.split("x")[0])
+            num_letters = int(letters)
+        except ValueError as error:
+            raise ValueError(f"env name {name!r}: expected Toy-<size>x<size>-<letters>") from error
+        return make_toy(size=size, num_letters=num_letters)
+    import tljax.envs
+
+    overrides = {"max_steps": max_episode_steps}
+    if name.startswith("Maze"):
+        overrides["terminate_on_target"] = False
+    return tljax.envs.make(name, **overrides)
+
+
+def training_env_params(env, params, pool_size: int, seed: int):
+    """Training params: with a pool of ``pool_size`` pre-sampled layouts when the env supports
+    one (cheap resets; 0 keeps fresh layouts on every reset). Evaluation always uses ``params``
+    (fresh layouts, almost surely outside the pool)."""
+    if pool_size <= 0 or not hasattr(env, "make_layout_pool"):
+        return params
+    key = jax.random.fold_in(jax.random.key(seed), 0x9001)  # fixed by the seed: resumable
+    return env.make_layout_pool(key, params, pool_size)
+
+
+class Transition(struct.PyTreeNode):
+    """One stored transition of a task-conditioned episode.
+
+    Attributes:
+        obs: ``[H, W, C]`` observation before the step.
+        action: ``int32[]``.
+        next_obs: ``[H, W, C]`` observation after the step (pre-reset at an episode's end).
+        paths: ``int8[max_paths, max_depth]`` the task's paths.
+        pointers: ``int8[max_paths]`` task progress before the step.
+        next_pointers: ``int8[max_paths]`` task progress after the step.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    next_obs: jax.Array
+    paths: jax.Array
+    pointers: jax.Array
+    next_pointers: jax.Array
+
+
+class EnvSlots(struct.PyTreeNode):
+    """The running envs (all leaves batched over ``num_envs``).
+
+    Attributes:
+        env_state: env states.
+        obs: ``[N, H, W, C]`` current observations.
+        task: TaskState with ``paths [N, P, D]``, ``pointers [N, P]``.
+        t: ``int32[N]`` steps taken in the current episode.
+        ep_obs: ``[N, T + 1, H, W, C]`` observations of the current episode (``ep_obs[t + 1]`` is
+            the observation after step ``t``).
+        ep_actions: ``int32[N, T]``.
+        ep_letters: ``int8[N, T]`` letter entered at each step, -1 for none.
+    """
+
+    env_state: Any
+    obs: jax.Array
+    task: TaskState
+    t: jax.Array
+    ep_obs: jax.Array
+    ep_actions: jax.Array
+    ep_letters: jax.Array
+
+
+class TrainState(struct.PyTreeNode):
+    """The whole training carry (a checkpoint saves exactly this).
+
+    Attributes:
+        params, target_params: online and target network parameters.
+        opt_state: optax state.
+        replay: the replay buffer of :class:`Transition`.
+        envs: the running envs.
+        key: PRNG key for the next iteration.
+        iteration, updates: ``int32[]`` counters.
+        level: ``int32[]`` curriculum level (``top_level + 1`` = mixed phase).
+        last_eval: ``float32[]`` latest in-loop evaluation success (-1 before the first).
+        episodes, successes: ``int32[]`` finished and successful training episodes.
+    """
+
+    params: Any
+    target_params: Any
+    opt_state: Any
+    replay: ReplayState
+    envs: EnvSlots
+    key: jax.Array
+    iteration: jax.Array
+    updates: jax.Array
+    level: jax.Array
+    last_eval: jax.Array
+    episodes: jax.Array
+    successes: jax.Array
+
+
+class Metrics(struct.PyTreeNode):
+    """Per-iteration metrics (stacked by the scan).
+
+    Attributes:
+        loss: ``float32[]`` mean TD loss of this iteration's updates (0 before learning starts).
+        level: ``int32[]`` level after this iteration.
+        eval_success: ``float32[]`` evaluation success this iteration, -1 when none ran.
+        eval_level: ``int32[]`` level that evaluation used (-1 when none ran).
+        finished, succeeded: ``int32[]`` training episodes that ended / succeeded this iteration.
+        epsilon: ``float32[]``.
+        q_mean: ``float32[]`` mean acting task value (a sanity signal).
+    """
+
+    loss: jax.Array
+    level: jax.Array
+    eval_success: jax.Array
+    eval_level: jax.Array
+    finished: jax.Array
+    succeeded: jax.Array
+    epsilon: jax.Array
+    q_mean: jax.Array
+
+
+class Trainer(NamedTuple):
+    """Pure functions built by :func:`make_train`.
+
+    Attributes:
+        config: the config they were built from.
+        network: the flax module.
+        init: ``key -> TrainState``.
+        step: ``TrainState -> (TrainState, Metrics)``, one iteration.
+        run: ``(TrainState, num_iterations) -> (TrainState, Metrics[num_iterations])``, a scan of
+            ``step`` (``num_iterations`` static).
+        make_chunk: ``size -> chunk`` where ``chunk(state, n) -> (TrainState, Metrics[size])``
+            runs the first ``n <= size`` iterations of a scan of static length ``size`` (``n`` is
+            traced: one compile serves every ``n``; metrics of skipped iterations are zeros with
+            ``level = -1``).
+        train: ``key -> (TrainState, Metrics[total_iterations])``, pure and jittable end to end.
+        evaluate: ``(params, key, level, num_episodes, max_num_paths=None) -> float32[]``
+            greedy success rate within ``max_episode_steps`` on fresh layouts and fresh random
+            tasks whose paths all have length ``level``, with ``min_paths..max_num_paths``
+            paths (default: the training range); ``num_episodes`` and ``max_num_paths`` static.
+        sample_level_task: ``(key, level) -> TaskState`` training task of a level.
+    """
+
+    config: PretrainConfig
+    network: ShieldQNetwork
+    init: Any
+    step: Any
+    run: Any
+    make_chunk: Any
+    train: Any
+    evaluate: Any
+    sample_level_task: Any
+
+
+def epsilon_at(iteration: jax.Array, config: PretrainConfig) -> jax.Array:
+    """Linear epsilon schedule from ``epsilon_start`` to ``epsilon_end``."""
+    frac = jnp.clip(iteration.astype(jnp.float32) / config.epsilon_decay_iterations, 0.0, 1.0)
+    return jnp.float32(config.epsilon_start) + frac * jnp.float32(
+        config.epsilon_end - config.epsilon_start
+    )
+
+
+def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
+    """Builds the pre-training functions for ``config``.
+
+    Args:
+        config: the run's config (not mutated).
+        env, env_params: an env obeying the tljax env contract; by default
+            ``make_env(config.env, config.max_episode_steps)``. Training resets draw from a
+            layout pool built from ``env_params`` (see :func:`training_env_params`); evaluation
+            uses ``env_params`` itself.
+
+    Returns:
+        A :class:`Trainer`.
+    """
+    if env is None:
+        env, env_params = make_env(config.env, config.max_episode_steps)
+    eval_params = env_params
+    train_params = training_env_params(env, env_params, config.layout_pool_size, config.seed)
+    num_letters = int(env.num_letters)
+    num_actions = int(env.num_actions)
+    n_envs, horizon = config.num_envs, config.max_episode_steps
+    net = ShieldQNetwork(
+        num_actions=num_actions,
+        num_letters=num_letters,
+        path_encoder=config.path_encoder,
+        features=config.features,
+        obs_features=config.obs_features,
+        hidden=config.hidden,
+        gnn_rounds=config.gnn_rounds,
+    )
+    optimizer = optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)
+    )
+    v_reset = jax.vmap(env.reset, in_axes=(0, None))
+    v_step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    v_progress = jax.vmap(progress)
+    v_satisfied = jax.vmap(satisfied)
+    v_suffixes = jax.vmap(remaining_suffixes)
+
+    def sample_level_task(key: jax.Array, level: jax.Array) -> TaskState:
+        return sample_training_task(
+            key, level, num_letters=num_letters, max_paths=config.max_paths,
+            max_depth=config.max_depth, min_paths=config.min_paths,
+            max_num_paths=config.max_num_paths, top_level=config.top_level,
+            lower_level_fraction=config.lower_level_fraction,
+            mixed_lower_fraction=config.mixed_lower_fraction, exclude_held_out=config.holdout,
+        )  # fmt: skip
+
+    def exact_level_task(key: jax.Array, level: jax.Array, max_num_paths: int) -> TaskState:
+        return sample_test_task(
+            key, level, num_letters=num_letters, max_paths=config.max_paths,
+            max_depth=config.max_depth, min_paths=min(config.min_paths, max_num_paths),
+            max_num_paths=max_num_paths, held_out_only=config.holdout,
+        )  # fmt: skip
+
+    def task_q(params, obs: jax.Array, task: TaskState) -> jax.Array:
+        """Task values ``[N, A]`` of batched observations and tasks."""
+        suffixes = v_suffixes(task)
+        path_q = net.apply(params, obs, suffixes)
+        return task_value(path_q, suffixes[..., 0] >= 0)
+
+    def greedy(key: jax.Array, q: jax.Array) -> jax.Array:
+        # Tiny noise breaks ties at random (an untrained net is nearly flat).
+        noise = 1e-6 * jax.random.uniform(key, q.shape)
+        return jnp.argmax(q + noise, axis=-1).astype(jnp.int32)
+
+    def init(key: jax.Array) -> TrainState:
+        key_net, key_env, key_task, key_next = jax.random.split(key, 4)
+        obs, env_state = v_reset(jax.random.split(key_env, n_envs), train_params)
+        level = jnp.int32(config.start_level)
+        task = jax.vmap(sample_level_task, in_axes=(0, None))(
+            jax.random.split(key_task, n_envs), level
+        )
+        params = net.init(key_net, obs[:1], v_suffixes(task)[:1])
+        example = Transition(
+            obs=obs[0],
+            action=jnp.zeros((), jnp.int32),
+            next_obs=obs[0],
+            paths=task.paths[0],
+            pointers=task.pointers[0],
+            next_pointers=task.pointers[0],
+        )
+        ep_obs = jnp.zeros((n_envs, horizon + 1, *obs.shape[1:]), obs.dtype)
+        envs = EnvSlots(
+            env_state=env_state,
+            obs=obs,
+            task=task,
+            t=jnp.zeros((n_envs,), jnp.int32),
+            ep_obs=ep_obs.at[:, 0].set(obs),
+            ep_actions=jnp.zeros((n_envs, horizon), jnp.int32),
+            ep_letters=jnp.full((n_envs, horizon), -1, jnp.int8),
+        )
+        return TrainState(
+            params=params,
+            target_params=jax.tree.map(jnp.copy, params),
+            opt_state=optimizer.init(params),
+            replay=replay_init(example, config.buffer_capacity),
+            envs=envs,
+            key=key_next,
+            iteration=jnp.zeros((), jnp.int32),
+            updates=jnp.zeros((), jnp.int32),
+            level=level,
+            last_eval=jnp.float32(-1.0),
+            episodes=jnp.zeros((), jnp.int32),
+            successes=jnp.zeros((), jnp.int32),
+        )
+
+    def loss_fn(params, target_params, batch: Transition) -> jax.Array:
+        task = TaskState(paths=batch.paths, pointers=batch.pointers)
+        next_task = TaskState(paths=batch.paths, pointers=batch.next_pointers)
+        suffixes, next_suffixes = v_suffixes(task), v_suffixes(next_task)
+        q = net.apply(params, batch.obs, suffixes)  # [B, P, A]
+        q_taken = jnp.take_along_axis(q, batch.action[:, None, None], axis=-1)[..., 0]  # [B, P]
+        next_q_target = net.apply(target_params, batch.next_obs, next_suffixes)  # [B, P, A]
+        if config.double_dqn:
+            next_q_online = net.apply(params, batch.next_obs, next_suffixes)
+            best = jnp.argmax(next_q_online, axis=-1)
+            next_q = jnp.take_along_axis(next_q_target, best[..., None], axis=-1)
+        else:
+            next_q = next_q_target
+        alive, completed = jax.vmap(path_status)(batch.paths, batch.pointers, batch.next_pointers)
+        targets = jax.vmap(jax.vmap(reach_target, in_axes=(0, 0, None)), in_axes=(0, 0, None))(
+            completed, next_q, config.gamma
+        )
+        losses = td_loss(q_taken, targets, config.loss, config.huber_delta)
+        weight = alive.astype(jnp.float32)
+        return (losses * weight).sum() / jnp.maximum(weight.sum(), 1.0)
+
+    def update(state: TrainState, key: jax.Array) -> tuple[TrainState, jax.Array]:
+        batch = replay_sample(state.replay, key, config.batch_size)
+        loss, grads = jax.value_and_grad(loss_fn)(state.params, state.target_params, batch)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        target = optax.incremental_update(params, state.target_params, config.target_tau)
+        return (
+            state.replace(
+                params=params, target_params=target, opt_state=opt_state, updates=state.updates + 1
+            ),
+            loss,
+        )
+
+    def evaluate(
+        params,
+        key: jax.Array,
+        level: jax.Array,
+        num_episodes: int,
+        max_num_paths: int | None = None,
+    ) -> jax.Array:
+        max_num_paths = config.max_num_paths if max_num_paths is None else max_num_paths
+        key_env, key_task, key_run = jax.random.split(key, 3)
+        obs, env_state = v_reset(jax.random.split(key_env, num_episodes), eval_params)
+        task = jax.vmap(exact_level_task, in_axes=(0, None, None))(
+            jax.random.split(key_task, num_episodes), jnp.asarray(level, jnp.int32), max_num_paths
+        )
+
+        def body(carry, key_t):
+            obs, env_state, task, done = carry
+            key_act, key_step = jax.random.split(key_t)
+            action = greedy(key_act, task_q(params, obs, task))
+            obs, env_state, _, _, _, info = v_step(
+                jax.random.split(key_step, num_episodes), env_state, action, eval_params
+            )
+            task = v_progress(task, info["letter"].astype(jnp.int32))
+            done = done | v_satisfied(task)
+            return (obs, env_state, task, done), None
+
+        done0 = jnp.zeros((num_episodes,), bool)
+        (_, _, _, done), _ = jax.lax.scan(
+            body, (obs, env_state, task, done0), jax.random.split(key_run, horizon)
+        )
+        return done.mean(dtype=jnp.float32)
+
+    def store_her(replay: ReplayState, key: jax.Array, envs: EnvSlots, failed: jax.Array,
+                  length: jax.Array) -> ReplayState:
+        k = config.her_episodes_per_iteration
+        key_pick, key_relabel = jax.random.split(key)
+        scores = jnp.where(failed, jax.random.uniform(key_pick, (n_envs,)), -1.0)
+        top_scores, picked = jax.lax.top_k(scores, k)
+        picked_ok = top_scores >= 0.0
+        rel = jax.vmap(relabel_episode)(
+            jax.random.split(key_relabel, k),
+            envs.task.paths[picked],
+            envs.ep_letters[picked],
+            length[picked],
+        )
+        ep_obs = envs.ep_obs[picked]  # [k, T + 1, ...]
+        batch = Transition(
+            obs=ep_obs[:, :-1],
+            action=envs.ep_actions[picked],
+            next_obs=ep_obs[:, 1:],
+            paths=jnp.broadcast_to(rel.paths[:, None], (k, horizon, *rel.paths.shape[1:])),
+            pointers=rel.pointers[:, :-1],
+            next_pointers=rel.pointers[:, 1:],
+        )
+        valid = rel.keep & picked_ok[:, None]
+        if config.holdout:  # a relabelled path must not leak a held-out test path into training
+            new_paths = jnp.take_along_axis(rel.paths, rel.replaced[:, None, None], axis=1)[:, 0]
+            valid = valid & ~held_out(new_paths, num_letters)[:, None]
+        flat = jax.tree.map(lambda x: x.reshape(k * horizon, *x.shape[2:]), batch)
+        return replay_add(replay, flat, valid.reshape(-1))
+
+    def step(state: TrainState) -> tuple[TrainState, Metrics]:
+        keys = jax.random.split(state.key, 9)
+        key_next, key_eps, key_act, key_rand, key_env, key_reset, key_her, key_upd, key_eval = keys
+        envs = state.envs
+
+        # 1. act
+        eps = epsilon_at(state.iteration, config)
+        q = task_q(state.params, envs.obs, envs.task)
+        explore = jax.random.uniform(key_eps, (n_envs,)) < eps
+        random_action = jax.random.randint(key_rand, (n_envs,), 0, num_actions, jnp.int32)
+        action = jnp.where(explore, random_action, greedy(key_act, q))
+
+        # 2. env step and task progress
+        next_obs, env_state, _, _, env_truncated, info = v_step(
+            jax.random.split(key_env, n_envs), envs.env_state, action, train_params
+        )
+        letter = info["letter"].astype(jnp.int32)
+        next_task = v_progress(envs.task, letter)
+        success = v_satisfied(next_task)
+        t_next = envs.t + 1
+        done = success | (t_next >= horizon) | env_truncated.astype(bool)
+        replay = replay_add(
+            state.replay,
+            Transition(
+                obs=envs.obs,
+                action=action,
+                next_obs=next_obs,
+                paths=envs.task.paths,
+                pointers=envs.task.pointers,
+                next_pointers=next_task.pointers,
+            ),
+            jnp.ones((n_envs,), bool),
+        )
+        rows = jnp.arange(n_envs)
+        t_slot = jnp.minimum(envs.t, horizon - 1)
+        envs = envs.replace(
+            ep_obs=envs.ep_obs.at[rows, t_slot + 1].set(next_obs),
+            ep_actions=envs.ep_actions.at[rows, t_slot].set(action),
+            ep_letters=envs.ep_letters.at[rows, t_slot].set(letter.astype(jnp.int8)),
+            task=next_task,
+        )
+
+        # 3. HER on episodes that just ended unsuccessfully
+        if config.her:
+            replay = store_her(replay, key_her, envs, done & ~success, t_next)
+
+        # 4. reset finished envs
+        key_reset_env, key_reset_task = jax.random.split(key_reset)
+        reset_obs, reset_state = v_reset(jax.random.split(key_reset_env, n_envs), train_params)
+        reset_task = jax.vmap(sample_level_task, in_axes=(0, None))(
+            jax.random.split(key_reset_task, n_envs), state.level
+        )
+
+        def pick(new, old):
+            mask = done.reshape(done.shape + (1,) * (old.ndim - 1))
+            return jnp.where(mask, new, old)
+
+        obs = pick(reset_obs, next_obs)
+        envs = envs.replace(
+            env_state=jax.tree.map(pick, reset_state, env_state),
+            obs=obs,
+            task=jax.tree.map(pick, reset_task, next_task),
+            t=jnp.where(done, 0, t_next).astype(jnp.int32),
+            ep_obs=envs.ep_obs.at[:, 0].set(pick(obs, envs.ep_obs[:, 0])),
+            ep_letters=jnp.where(done[:, None], jnp.int8(-1), envs.ep_letters),
+        )
+        state = state.replace(
+            replay=replay,
+            envs=envs,
+            episodes=state.episodes + done.sum(dtype=jnp.int32),
+            successes=state.successes + success.sum(dtype=jnp.int32),
+        )
+
+        # 5. DQN updates once the replay holds enough transitions
+        def do_updates(s: TrainState):
+            losses = []
+            for key_batch in jax.random.split(key_upd, config.updates_per_iteration):
+                s, loss = update(s, key_batch)
+                losses.append(loss)
+            return s, jnp.mean(jnp.stack(losses))
+
+        ready = state.replay.size >= config.learning_starts
+        state, loss = jax.lax.cond(
+            ready, do_updates, lambda s: (s, jnp.zeros((), jnp.float32)), state
+        )
+
+        # 6. evaluation and curriculum
+        run_eval = (state.iteration + 1) % config.eval_every == 0
+        eval_level = jnp.minimum(state.level, config.top_level)
+        success_rate = jax.lax.cond(
+            run_eval,
+            lambda: evaluate(state.params, key_eval, eval_level, config.eval_episodes),
+            lambda: jnp.float32(-1.0),
+        )
+        top = config.top_level + (1 if config.mixed_phase else 0)
+        promote = run_eval & (success_rate > config.promote_threshold) & (state.level < top)
+        level = (state.level + promote).astype(jnp.int32)
+        state = state.replace(
+            key=key_next,
+            iteration=state.iteration + 1,
+            level=level,
+            last_eval=jnp.where(run_eval, success_rate, state.last_eval),
+        )
+        metrics = Metrics(
+            loss=loss.astype(jnp.float32),
+            level=level,
+            eval_success=success_rate,
+            eval_level=jnp.where(run_eval, eval_level, -1).astype(jnp.int32),
+            finished=done.sum(dtype=jnp.int32),
+            succeeded=success.sum(dtype=jnp.int32),
+            epsilon=eps,
+            q_mean=q.max(-1).mean(),
+        )
+        return state, metrics
+
+    def run(state: TrainState, num_iterations: int) -> tuple[TrainState, Metrics]:
+        return jax.lax.scan(lambda s, _: step(s), state, None, length=num_iterations)
+
+    def make_chunk(size: int):
+        def chunk(state: TrainState, num_iterations: jax.Array) -> tuple[TrainState, Metrics]:
+            def skip(s: TrainState) -> tuple[TrainState, Metrics]:
+                _, zeros = jax.eval_shape(step, s)
+                zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
+                return s, zeros.replace(level=jnp.int32(-1))
+
+            def body(carry, i):
+                s, n = carry
+                s, m = jax.lax.cond(i < n, step, skip, s)
+                return (s, n), m
+
+            (state, _), metrics = jax.lax.scan(
+                body, (state, jnp.asarray(num_iterations, jnp.int32)), jnp.arange(size)
+            )
+            return state, metrics
+
+        return chunk
+
+    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
+        return run(init(key), config.total_iterations)
+
+    return Trainer(
+        config=config,
+        network=net,
+        init=init,
+        step=step,
+        run=run,
+        make_chunk=make_chunk,
+        train=train,
+        evaluate=evaluate,
+        sample_level_task=sample_level_task,
+    )
+

@@ -1,0 +1,14 @@
+"""tljax networks: observation CNN, skeleton-path encoders (jraph GNN, LSTM), shield Q-net."""
+
+from tljax.networks.encoders import ObservationCNN, PathGCN, PathGNN, PathLSTM, suffix_graphs
+from tljax.networks.shield import ShieldQNetwork, task_value
+
+__all__ = [
+    "ObservationCNN",
+    "PathGNN",
+    "PathGCN",
+    "PathLSTM",
+    "ShieldQNetwork",
+    "suffix_graphs",
+    "task_value",
+]

@@ -1,0 +1,255 @@
+"""Encoders for the shield: a small CNN over the egocentric grid and skeleton-path encoders.
+
+A skeleton-path suffix is an ``int8[max_depth]`` row of letter indices, left-aligned and padded with
+-1 (what ``tljax.logic.remaining_suffixes`` returns). The path encoders turn a batch of such rows
+into one embedding each:
+
+* ``PathGNN`` (the proposed encoder): a jraph ``GraphNetwork`` over the suffix graph. Nodes are the
+  letters of the suffix (one-hot letter plus one-hot order); edges join consecutive letters in
+  both directions, each edge tagged with its direction; a few message-passing rounds; read out as
+  the first node's embedding (the letter to reach next) concatenated with the masked node mean.
+* ``PathGCN`` (ablation "gnn2", a different GNN structure): jraph ``GraphConvolution`` rounds over
+  forward edges only (plus self-loops), read out as the masked node mean.
+* ``PathLSTM`` (ablation "lstm"): an LSTM over the letters in order, read out as the final carry.
+
+All graphs share one static shape (``max_depth`` nodes, chain edges): padding nodes are masked out
+of every message and of the readout, so a batch of graphs is one flat ``jraph.GraphsTuple`` whose
+sender/receiver indices are computed from static offsets.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import jraph
+import numpy as np
+
+
+class ObservationCNN(nn.Module):
+    """Small CNN over an egocentric grid observation.
+
+    Attributes:
+        features: output embedding width.
+        channels: conv channels per layer; every layer has a 3x3 kernel and stride 2 (stride 1
+            first layers cost ~3x more on CPU for no measured gain at these grid sizes).
+    """
+
+    features: int = 128
+    channels: tuple[int, ...] = (16, 32)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """Embeds a batch of observations.
+
+        Args:
+            obs: ``[batch, height, width, channels]`` uint8/bool/float grid.
+
+        Returns:
+            ``float32[batch, features]``.
+        """
+        x = obs.astype(jnp.float32)
+        for ch in self.channels:
+            x = nn.relu(nn.Conv(ch, (3, 3), strides=(2, 2), padding="SAME")(x))
+        x = x.reshape((x.shape[0], -1))
+        return nn.relu(nn.Dense(self.features)(x))
+
+
+def suffix_graphs(
+    suffixes: jax.Array, num_letters: int, *, bidirectional: bool, self_loops: bool = False
+) -> tuple[jraph.GraphsTuple, jax.Array]:
+    """Builds one flat padded ``GraphsTuple`` holding one chain graph per suffix.
+
+    Args:
+        suffixes: ``int[num_graphs, max_depth]`` letter indices, left-aligned, -1 padded.
+        num_letters: alphabet size (width of the letter one-hot).
+        bidirectional: add the backward edge of every chain edge (edge feature tells direction).
+        self_loops: add an edge from every node to itself (for ``GraphConvolution``).
+
+    Returns:
+        ``(graph, node_mask)``: ``graph.nodes`` is ``float32[num_graphs * max_depth,
+        num_letters + max_depth]``, ``graph.edges`` is ``float32[num_edges, 3]`` (forward,
+        backward, self one-hot, times the edge mask), ``node_mask`` is ``bool[num_graphs *
+        max_depth]``.
+    """
+    num_graphs, depth = suffixes.shape
+    letters = suffixes.astype(jnp.int32)
+    node_mask = letters >= 0  # [G, D]
+    letter_1h = jax.nn.one_hot(jnp.maximum(letters, 0), num_letters, dtype=jnp.float32)
+    order_1h = jnp.broadcast_to(jnp.eye(depth, dtype=jnp.float32), (num_graphs, depth, depth))
+    nodes = jnp.concatenate([letter_1h, order_1h], axis=-1) * node_mask[..., None]
+
+    # Static edge lists of one graph (numpy: shapes and indices are known at trace time).
+    local_s, local_r, kind = [], [], []
+    for i in range(depth - 1):
+        local_s.append(i), local_r.append(i + 1), kind.append(0)
+        if bidirectional:
+            local_s.append(i + 1), local_r.append(i), kind.append(1)
+    if self_loops:
+        for i in range(depth):
+            local_s.append(i), local_r.append(i), kind.append(2)
+    local_s, local_r, kind = np.asarray(local_s), np.asarray(local_r), np.asarray(kind)
+    offsets = (np.arange(num_graphs) * depth)[:, None]
+    senders = (offsets + local_s[None]).reshape(-1)
+    receivers = (offsets + local_r[None]).reshape(-1)
+    flat_mask = node_mask.reshape(-1)
+    # An edge is live only when both its ends are real letters.
+    edge_mask = flat_mask[senders] & flat_mask[receivers]
+    edges = jnp.asarray(np.eye(3, dtype=np.float32)[np.tile(kind, num_graphs)])
+    edges = edges * edge_mask[:, None]
+    graph = jraph.GraphsTuple(
+        nodes=nodes.reshape(num_graphs * depth, -1),
+        edges=edges,
+        senders=jnp.asarray(senders, jnp.int32),
+        receivers=jnp.asarray(receivers, jnp.int32),
+        n_node=jnp.full((num_graphs,), depth, jnp.int32),
+        n_edge=jnp.full((num_graphs,), len(local_s), jnp.int32),
+        globals=None,
+    )
+    return graph, flat_mask
+
+
+def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    """Mean of ``x[..., d, f]`` over ``d`` where ``mask[..., d]``; zero when nothing is valid."""
+    w = mask.astype(x.dtype)[..., None]
+    return (x * w).sum(-2) / jnp.maximum(w.sum(-2), 1.0)
+
+
+class PathGNN(nn.Module):
+    """jraph ``GraphNetwork`` encoder of skeleton-path suffixes (the proposed model).
+
+    Attributes:
+        num_letters: alphabet size.
+        features: hidden and output width.
+        rounds: message-passing rounds (each its own parameters).
+    """
+
+    num_letters: int
+    features: int = 64
+    rounds: int = 2
+
+    @nn.compact
+    def __call__(self, suffixes: jax.Array) -> jax.Array:
+        """Encodes suffixes.
+
+        Args:
+            suffixes: ``int[..., max_depth]`` letter indices, -1 padded.
+
+        Returns:
+            ``float32[..., 2 * features]``.
+        """
+        batch_shape, depth = suffixes.shape[:-1], suffixes.shape[-1]
+        flat = suffixes.reshape(-1, depth)
+        graph, node_mask = suffix_graphs(flat, self.num_letters, bidirectional=True)
+        node_w = node_mask.astype(jnp.float32)[:, None]
+        graph = graph._replace(nodes=nn.Dense(self.features, name="embed")(graph.nodes) * node_w)
+        for r in range(self.rounds):
+            edge_mlp = nn.Dense(self.features, name=f"edge_{r}")
+            node_mlp = nn.Dense(self.features, name=f"node_{r}")
+
+            def update_edge_fn(edges, sent, received, globals_, edge_mlp=edge_mlp):
+                del globals_
+                live = edges[:, :3].sum(-1, keepdims=True)  # 1 on live edges, 0 on padding
+                msg = nn.relu(edge_mlp(jnp.concatenate([edges[:, :3], sent, received], -1)))
+                return jnp.concatenate([edges[:, :3], msg * live], -1)
+
+            def update_node_fn(nodes, sent, received, globals_, node_mlp=node_mlp):
+                del globals_, sent
+                # received[:, 3:] sums the messages of live incoming edges.
+                out = nn.relu(node_mlp(jnp.concatenate([nodes, received[:, 3:]], -1)))
+                return (nodes + out) * node_w  # residual, padding nodes stay zero
+
+            net = jraph.GraphNetwork(update_edge_fn=update_edge_fn, update_node_fn=update_node_fn)
+            graph = net(graph)
+            graph = graph._replace(edges=graph.edges[:, :3])
+        nodes = graph.nodes.reshape(flat.shape[0], depth, self.features)
+        first = nodes[:, 0]
+        mean = _masked_mean(nodes, node_mask.reshape(flat.shape[0], depth))
+        out = jnp.concatenate([first, mean], -1)
+        return out.reshape(*batch_shape, 2 * self.features)
+
+
+class PathGCN(nn.Module):
+    """Ablation "gnn2": jraph ``GraphConvolution`` over forward edges with self-loops.
+
+    Attributes:
+        num_letters: alphabet size.
+        features: hidden and output width.
+        rounds: convolution rounds.
+    """
+
+    num_letters: int
+    features: int = 64
+    rounds: int = 2
+
+    @nn.compact
+    def __call__(self, suffixes: jax.Array) -> jax.Array:
+        """Encodes suffixes.
+
+        Args:
+            suffixes: ``int[..., max_depth]`` letter indices, -1 padded.
+
+        Returns:
+            ``float32[..., 2 * features]`` (masked node mean, twice as wide by a final Dense).
+        """
+        batch_shape, depth = suffixes.shape[:-1], suffixes.shape[-1]
+        flat = suffixes.reshape(-1, depth)
+        graph, node_mask = suffix_graphs(
+            flat, self.num_letters, bidirectional=False, self_loops=True
+        )
+        node_w = node_mask.astype(jnp.float32)[:, None]
+        nodes = graph.nodes
+        for r in range(self.rounds):
+            dense = nn.Dense(self.features, name=f"gcn_{r}")
+            # add_self_edges=False: self loops are already edges; symmetric normalisation off
+            # because padding edges are dropped by zeroing the senders' features instead.
+            conv = jraph.GraphConvolution(
+                update_node_fn=lambda x, dense=dense: dense(x),
+                add_self_edges=False,
+                symmetric_normalization=False,
+            )
+            graph = conv(graph._replace(nodes=nodes * node_w))
+            nodes = nn.relu(graph.nodes) * node_w
+        nodes = nodes.reshape(flat.shape[0], depth, self.features)
+        mean = _masked_mean(nodes, node_mask.reshape(flat.shape[0], depth))
+        out = nn.relu(nn.Dense(2 * self.features, name="readout")(mean))
+        return out.reshape(*batch_shape, 2 * self.features)
+
+
+class PathLSTM(nn.Module):
+    """Ablation "lstm": an LSTM over the suffix letters, read from the last real letter backwards.
+
+    The sequence is fed reversed (last letter first) so that the final carry is taken right after
+    the next letter to reach; padding steps leave the carry unchanged.
+
+    Attributes:
+        num_letters: alphabet size.
+        features: hidden width; output is ``2 * features`` (cell and hidden state).
+    """
+
+    num_letters: int
+    features: int = 64
+
+    @nn.compact
+    def __call__(self, suffixes: jax.Array) -> jax.Array:
+        """Encodes suffixes.
+
+        Args:
+            suffixes: ``int[..., max_depth]`` letter indices, -1 padded.
+
+        Returns:
+            ``float32[..., 2 * features]``.
+        """
+        batch_shape, depth = suffixes.shape[:-1], suffixes.shape[-1]
+        flat = suffixes.reshape(-1, depth).astype(jnp.int32)[:, ::-1]  # reversed order
+        mask = flat >= 0
+        x = jax.nn.one_hot(jnp.maximum(flat, 0), self.num_letters, dtype=jnp.float32)
+        cell = nn.OptimizedLSTMCell(self.features)
+        zeros = jnp.zeros((flat.shape[0], self.features), jnp.float32)
+        carry = (zeros, zeros)  # (cell, hidden)
+        for t in range(depth):  # depth is tiny (<= 5): unrolled
+            new_carry, _ = cell(carry, x[:, t])
+            keep = mask[:, t][:, None]
+            carry = jax.tree.map(lambda n, o, keep=keep: jnp.where(keep, n, o), new_carry, carry)
+        out = jnp.concatenate(carry, -1)
+        return out.reshape(*batch_shape, 2 * self.features)

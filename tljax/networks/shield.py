@@ -1,0 +1,88 @@
+"""The shield Q-network ``Q_s(s, a; tau)``: reachability in [0, 1] of each skeleton-path suffix.
+
+``ShieldQNetwork`` embeds the observation once with a small CNN and each remaining suffix with a
+path encoder (jraph GNN by default), then scores every (observation, suffix) pair with an MLP
+whose sigmoid output is the reachability of finishing that suffix after taking each action. The
+value of a whole task is the max over its valid (not yet finished) paths: ``task_value``.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from tljax.networks.encoders import ObservationCNN, PathGCN, PathGNN, PathLSTM
+
+PATH_ENCODERS = ("gnn", "gnn2", "lstm")
+
+
+class ShieldQNetwork(nn.Module):
+    """Per-path reachability Q-network.
+
+    Attributes:
+        num_actions: number of discrete actions.
+        num_letters: alphabet size.
+        path_encoder: ``"gnn"`` (proposed), ``"gnn2"`` (GCN ablation) or ``"lstm"`` (ablation).
+        features: width of the path encoders (their output is ``2 * features``).
+        obs_features: width of the observation embedding.
+        hidden: width of the head's hidden layer.
+        gnn_rounds: message-passing rounds of the GNN encoders.
+    """
+
+    num_actions: int
+    num_letters: int
+    path_encoder: str = "gnn"
+    features: int = 32
+    obs_features: int = 128
+    hidden: int = 128
+    gnn_rounds: int = 2
+
+    def setup(self):
+        if self.path_encoder not in PATH_ENCODERS:
+            raise ValueError(
+                f"path_encoder must be one of {PATH_ENCODERS}, got {self.path_encoder!r}"
+            )
+        self.obs_encoder = ObservationCNN(features=self.obs_features)
+        if self.path_encoder == "gnn":
+            self.task_encoder = PathGNN(self.num_letters, self.features, self.gnn_rounds)
+        elif self.path_encoder == "gnn2":
+            self.task_encoder = PathGCN(self.num_letters, self.features, self.gnn_rounds)
+        else:
+            self.task_encoder = PathLSTM(self.num_letters, self.features)
+        self.path_gate = nn.Dense(self.obs_features)
+        self.head_hidden = nn.Dense(self.hidden)
+        self.head_out = nn.Dense(self.num_actions)
+
+    def __call__(self, obs: jax.Array, suffixes: jax.Array) -> jax.Array:
+        """Reachability of every suffix under every action.
+
+        Args:
+            obs: ``[batch, height, width, channels]`` egocentric observations.
+            suffixes: ``int8[batch, num_paths, max_depth]`` remaining suffixes, -1 padded.
+
+        Returns:
+            ``float32[batch, num_paths, num_actions]`` in (0, 1).
+        """
+        obs_emb = self.obs_encoder(obs)  # [B, O]
+        path_emb = self.task_encoder(suffixes)  # [B, P, 2F]
+        obs_b = jnp.broadcast_to(obs_emb[:, None], (*path_emb.shape[:-1], obs_emb.shape[-1]))
+        # Additive and multiplicative interaction: the path gates observation features (which
+        # letter to look for), which a concat alone learns slowly.
+        x = jnp.concatenate([obs_b, path_emb, obs_b * self.path_gate(path_emb)], -1)
+        x = nn.relu(self.head_hidden(x))
+        return jax.nn.sigmoid(self.head_out(x))
+
+
+def task_value(path_q: jax.Array, path_valid: jax.Array) -> jax.Array:
+    """Task Q-values: max over valid paths.
+
+    Args:
+        path_q: ``float[..., num_paths, num_actions]`` per-path reachability.
+        path_valid: ``bool[..., num_paths]`` paths that exist and are not finished.
+
+    Returns:
+        ``float[..., num_actions]``; 0 where no path is valid.
+    """
+    masked = jnp.where(path_valid[..., None], path_q, 0.0)
+    return masked.max(axis=-2)
