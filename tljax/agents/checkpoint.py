@@ -96,21 +96,32 @@ def latest_step(directory: str) -> int | None:
         return manager.latest_step()
 
 
+def _restore(directory: str, step: int, args: ocp.args.Composite) -> Any:
+    """``manager.restore`` with orbax's assorted errors on a damaged checkpoint as a ValueError."""
+    with _manager(directory) as manager:
+        try:
+            return manager.restore(step, args=args)
+        except (KeyError, OSError, ValueError) as error:
+            raise ValueError(
+                f"checkpoint {directory!r} step {step} is unreadable or incomplete "
+                f"({type(error).__name__}: {error})"
+            ) from error
+
+
 def restore_state(directory: str, template: Any, step: int | None = None) -> Any:
     """Restores a full TrainState shaped like ``template`` (e.g. ``jax.eval_shape(init, key)``).
 
     Raises:
-        ValueError: ``directory`` holds no checkpoint.
+        ValueError: ``directory`` holds no checkpoint, or it is damaged.
     """
     step = latest_step(directory) if step is None else step
     if step is None:
         raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
     shapes = jax.eval_shape(keys_to_data, template)
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), shapes)
-    with _manager(directory) as manager:
-        restored = manager.restore(
-            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
-        )
+    restored = _restore(
+        directory, step, ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
+    )
     return data_to_keys(restored["state"], template)
 
 
@@ -118,17 +129,15 @@ def restore_params(directory: str, step: int | None = None) -> tuple[Any, dict[s
     """Restores ``(params, meta)`` without a template (params as nested dicts of arrays).
 
     Raises:
-        ValueError: ``directory`` holds no checkpoint.
+        ValueError: ``directory`` holds no checkpoint, or it is damaged.
     """
     step = latest_step(directory) if step is None else step
     if step is None:
         raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
-    with _manager(directory) as manager:
-        restored = manager.restore(
-            step,
-            args=ocp.args.Composite(
-                params=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()
-            ),
-        )
+    restored = _restore(
+        directory,
+        step,
+        ocp.args.Composite(params=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()),
+    )
     params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), restored["params"])
     return params, dict(restored["meta"])

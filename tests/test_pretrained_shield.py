@@ -1,0 +1,31 @@
+"""The committed pre-trained Letter shield loads and still solves unseen tasks on fresh layouts;
+damaged or missing checkpoints give a clear ValueError."""
+
+import pathlib
+
+import pytest
+
+from tljax.agents import checkpoint
+from tljax.agents.cli import evaluate_checkpoint
+
+PRETRAINED = pathlib.Path(__file__).resolve().parents[1] / "pretrained" / "letter-shield"
+
+
+def test_committed_letter_shield_solves_unseen_level3_tasks():
+    # 128 episodes: the shield measured 0.992 at level 3 over 500 episodes (results.json), so a
+    # rate under 0.85 means the network code no longer matches the committed parameters.
+    result = evaluate_checkpoint(str(PRETRAINED), env=None, level=3, episodes=128, seed=11)
+    assert result["env"] == "Letter-7x7" and result["iteration"] == 96000
+    assert result["success_rate"] >= 0.85
+
+
+def test_missing_and_damaged_checkpoints_raise_value_error(tmp_path):
+    with pytest.raises(ValueError, match="holds no checkpoint"):
+        checkpoint.restore_params(str(tmp_path / "nothing-here"))
+    damaged = tmp_path / "damaged" / "checkpoints" / "5"
+    damaged.mkdir(parents=True)
+    (damaged / "params").write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="step 5 is unreadable or incomplete"):
+        checkpoint.restore_params(str(tmp_path / "damaged" / "checkpoints"))
+    with pytest.raises(ValueError, match="level must be in 1..5"):
+        evaluate_checkpoint(str(PRETRAINED), env=None, level=7, episodes=8, seed=0)
