@@ -35,7 +35,7 @@ import time
 import jax
 import numpy as np
 
-from tljax.learn import fit_mta
+from tljax.learn import TLNNConfig, fit_mta
 from tljax.logic import (
     DFA,
     MTA,
@@ -76,12 +76,14 @@ else:
 """
 
 
-def make_instance(seed: int, *, num_train: int, num_test: int, noise: float) -> dict:
+def make_instance(
+    seed: int, *, num_train: int, num_test: int, noise: float, max_path_length: int = 5
+) -> dict:
     """One target and its data, from ``jax.random.key(seed)``."""
     key_task, key_train, key_test, key_flip = jax.random.split(jax.random.key(seed), 4)
     task = sample_task(
         key_task, num_letters=len(ALPHABET), max_paths=16, max_depth=5,
-        min_length=2, max_length=5, min_paths=2,
+        min_length=2, max_length=max_path_length, min_paths=2,
     )
     target = decode(task, ALPHABET)
     train = random_traces(key_train, num_train, num_letters=len(ALPHABET), max_len=10)
@@ -170,14 +172,18 @@ def run_sat(traces: list[str], labels: np.ndarray, timeout_s: float) -> tuple[DF
     return (None if found is None else sat_to_dfa(found)), time.perf_counter() - start
 
 
-def evaluate(instance: dict, setting: str, learner: str, sat_timeout_s: float) -> dict:
+def evaluate(
+    instance: dict, setting: str, learner: str, sat_timeout_s: float,
+    config: TLNNConfig | None = None, max_depth: int = 5,
+) -> dict:
     """Fits one learner on one instance and setting; returns the CSV row's metric fields."""
     traces, labels = instance["train"], instance["labels"][setting]
     noise = 0.02 if setting == "noisy" else 0.0
     target = instance["target"]
     row = {"timed_out": False, "compile_s": 0.0, "depth": "", "learned": ""}
     if learner in ("tlnn", "ilp"):
-        result = fit_mta(traces, labels, ALPHABET, method=learner, noise=noise, key=0)
+        result = fit_mta(traces, labels, ALPHABET, method=learner, noise=noise, key=0,
+                         config=config, max_depth=max_depth)
         predict = result.mta.satisfied_by
         row.update(
             fit_s=result.fit_s, compile_s=result.compile_s, depth=result.depth,
@@ -251,12 +257,14 @@ def plot(rows: list[dict], path: str, bin_width: int = 10) -> None:
     plt.close(figure)
 
 
-def warm_up(num_train: int) -> float:
+def warm_up(num_train: int, config: TLNNConfig | None = None, max_depth: int = 5) -> float:
     """Compiles the TLNN for every depth on this trace-set size; returns the compile seconds."""
     rng = np.random.default_rng(0)
     traces = ["".join(rng.choice(list(ALPHABET), rng.integers(1, 11))) for _ in range(num_train)]
     labels = rng.random(num_train) < 0.5  # random labels: no depth fits, so all depths compile
-    return fit_mta(traces, labels, ALPHABET, method="tlnn").compile_s
+    return fit_mta(
+        traces, labels, ALPHABET, method="tlnn", config=config, max_depth=max_depth
+    ).compile_s
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -269,6 +277,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sat-timeout", type=float, default=60.0, help="seconds per SAT fit")
     parser.add_argument("--learners", default=",".join(LEARNERS), help="comma-separated")
     parser.add_argument("--quick", action="store_true", help="4 targets, SAT timeout 5 s")
+    parser.add_argument(
+        "--inner", choices=("exact", "soft"), default="exact",
+        help="TLNN inner nodes: exact (default) or soft (equation (1), trainable; slow)",
+    )
+    parser.add_argument("--max-path-length", type=int, default=5,
+                        help="longest target path (5 in the paper)")
+    parser.add_argument("--max-depth", type=int, default=5, help="TLNN/ILP max_depth")
     parser.add_argument(
         "--baselines-from", default=None,
         help="results.csv of an earlier run with the same --seed/--train/--test: rows of the "
@@ -292,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
                     for name in ("test_accuracy", "train_accuracy", "fit_s", "compile_s"):
                         old[name] = float(old[name])
                     earlier[(int(old["seed"]), old["setting"], old["learner"])] = old
-    compile_s = warm_up(args.train)
+    config = TLNNConfig(inner=args.inner)
+    compile_s = warm_up(args.train, config, args.max_depth)
     print(json.dumps({"event": "compiled", "tlnn_compile_s": round(compile_s, 3)}), flush=True)
     rows: list[dict] = []
     csv_path = os.path.join(args.out, "results.csv")
@@ -301,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
         writer.writeheader()
         for target_id in range(args.targets):
             seed = args.seed + target_id
-            instance = make_instance(seed, num_train=args.train, num_test=args.test, noise=0.02)
+            instance = make_instance(seed, num_train=args.train, num_test=args.test, noise=0.02,
+                                     max_path_length=args.max_path_length)
             target: MTA = instance["target"]
             for setting in SETTINGS:
                 for learner in LEARNERS:
@@ -314,7 +331,8 @@ def main(argv: list[str] | None = None) -> int:
                         writer.writerow(old)
                         rows.append(old)
                         continue
-                    metrics = evaluate(instance, setting, learner, args.sat_timeout)
+                    metrics = evaluate(instance, setting, learner, args.sat_timeout,
+                                       config, args.max_depth)
                     row = {
                         "setting": setting, "target_id": target_id, "seed": seed,
                         "num_paths": len(target.paths), "total_length": target.total_length,

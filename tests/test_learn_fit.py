@@ -7,7 +7,7 @@ import pytest
 
 from tljax.learn import FitResult, TLNNConfig, fit_mta
 from tljax.learn.ilp import solve_occam_ilp
-from tljax.logic import MTA, strings_to_array
+from tljax.logic import MTA, is_subsequence, strings_to_array
 
 ALPHABET = "abcdef"
 NUM_TRACES = 512  # one padded shape for every test here, so compilations are shared
@@ -160,3 +160,24 @@ def test_grow_adds_a_missed_path_and_respects_trusted_labels():
     # A path worth fewer traces than its Occam cost is not added.
     grown = _grow(values, labels, np.zeros((0,), np.int64), lengths, 1.5, trust_labels=True)
     assert grown.size == 0
+
+
+def test_clean_deepening_goes_past_the_threshold_to_fit_a_rare_path():
+    # One positive trace needs "cdef"; the rest is "ab". 511/512 reaches the 0.998 threshold at
+    # depth 2, so the old rule stopped there; trusted labels keep deepening until consistent.
+    rng = np.random.default_rng(11)
+    traces = ["".join(rng.choice(list(ALPHABET), rng.integers(1, 5)))
+              for _ in range(NUM_TRACES - 1)]
+    traces = [t for t in traces if t != "cdef"] + ["cdef"]
+    traces += ["ab"] * (NUM_TRACES - len(traces))
+    mta = MTA.parse("ab | cdef", ALPHABET)
+    labels = np.asarray([mta.satisfied_by(t) for t in traces])
+    old_rule = TLNNConfig(lookahead=0, clean_until_consistent=False, consistent_grow=False)
+    old = fit_mta(traces, labels, ALPHABET, max_depth=4, config=old_rule)
+    assert old.depth == 2 and old.train_accuracy < 1.0
+    new = fit_mta(traces, labels, ALPHABET, max_depth=4)
+    assert new.train_accuracy == 1.0 and new.depth > 2
+    assert "ab" in new.mta.paths
+    deep = [p for p in new.mta.paths if p != "ab"]
+    # It must cover the trace "cdef" (so it is a subsequence of it) and no negative.
+    assert len(deep) == 1 and len(deep[0]) >= 3 and is_subsequence(deep[0], "cdef")

@@ -8,12 +8,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from tljax.learn import TLNNConfig, fit_mta
 from tljax.learn.features import node_values, prefix_table
 from tljax.learn.tlnn import (
     TLNN,
+    SoftTLNN,
     SparseNodeValues,
     disjunction_from_log,
     log_disjunction_sum,
+    soft_conjunction,
+    soft_disjunction,
+    soft_node_values,
     tlnn_loss,
     train_tlnn,
 )
@@ -132,3 +137,60 @@ def test_masked_rows_do_not_count(masked_row):
     a = tlnn_loss(log_sum, labels, mask, zero, zero, jnp.float32(0.0))
     b = tlnn_loss(log_sum, flipped, mask, zero, zero, jnp.float32(0.0))
     np.testing.assert_allclose(a, b)
+
+
+def test_soft_operators_match_equation_one():
+    rng = np.random.default_rng(0)
+    x = rng.random((5, 3)).astype(np.float32)
+    logits = rng.normal(size=(5, 3)).astype(np.float32)
+    w, eps = 1.0 / (1.0 + np.exp(-logits)), 1e-10
+    activation = lambda v: -1.0 / (-1.0 + np.log(v))  # noqa: E731
+    conj = activation(np.prod(1.0 - w * (1.0 - x) + eps, axis=-1))
+    disj = 1.0 - activation(np.prod(1.0 - x * w + eps, axis=-1))
+    np.testing.assert_allclose(soft_conjunction(x, logits), conj, rtol=1e-5)
+    np.testing.assert_allclose(soft_disjunction(x, logits), disj, rtol=1e-5)
+
+
+def test_soft_node_values_rank_matched_prefixes_higher_and_skip_padding():
+    traces = jnp.asarray(strings_to_array(["ab", "ba"], "ab", max_len=4))  # padded with -1
+    inner = jnp.full((6, 2), 20.0)
+    values = np.asarray(soft_node_values(traces, inner, inner, num_letters=2, depth=2))
+    assert values.shape == (2, 6) and np.all((values >= 0) & (values <= 1))
+    # Columns a, b, aa, ab, ba, bb: in "ab" the prefix ab is matched, ba and aa are not.
+    assert values[0, 3] > values[0, 4] and values[0, 3] > values[0, 2]
+    assert values[1, 4] > values[1, 3]
+    short = jnp.asarray(strings_to_array(["ab", "ba"], "ab"))  # the same without padding
+    np.testing.assert_allclose(
+        soft_node_values(short, inner, inner, num_letters=2, depth=2), values, rtol=1e-6
+    )
+
+
+def test_soft_inner_weights_get_gradients():
+    traces = jnp.asarray(strings_to_array(["ab", "ba", "a"], "ab"))
+    model = SoftTLNN(num_letters=2, depth=2, inner_init_logit=3.0)
+    params = model.init(jax.random.key(0), traces)
+
+    def loss(params):
+        weights = jax.nn.sigmoid(params["params"]["output_logits"])
+        return tlnn_loss(model.apply(params, traces), jnp.array([1.0, 0.0, 0.0]), jnp.ones(3),
+                         weights, jnp.asarray([1, 1, 2, 2, 2, 2], jnp.float32), jnp.float32(0.0))
+
+    grads = jax.jit(jax.grad(loss))(params)["params"]
+    chex.assert_tree_all_finite(grads)
+    assert float(jnp.abs(grads["conj_logits"]).max()) > 0.0
+    assert float(jnp.abs(grads["disj_logits"]).max()) > 0.0
+
+
+def test_soft_inner_fit_extracts_the_path_by_itself():
+    alphabet, rng = "abc", np.random.default_rng(10)
+    traces = ["".join(rng.choice(list(alphabet), rng.integers(1, 7))) for _ in range(256)]
+    labels = np.asarray(["a" in t and "b" in t[t.index("a") + 1:] for t in traces])  # "ab"
+    # No prune/grow: the MTA is the soft network's own thresholded output weights.
+    config = TLNNConfig(inner="soft", prune=False, grow=False)
+    result = fit_mta(traces, labels, alphabet, max_depth=2, config=config)
+    assert str(result.mta) == "ab" and result.train_accuracy == 1.0
+
+
+def test_bad_inner_mode_raises():
+    with pytest.raises(ValueError, match="config.inner"):
+        fit_mta(["ab"], [True], "ab", config=TLNNConfig(inner="fuzzy"))

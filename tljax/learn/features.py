@@ -17,7 +17,9 @@ and through the disjunction with the node's previous value a node that is never 
 0.041, 0.078, 0.110, ..., 0.220 over ten steps, so "false" would depend on the trace's length.
 Since the node layers then hold no trainable parameters, their values are computed once per
 trace set and only the output disjunction, equation (1) with trainable weights, is trained
-(tljax.learn.tlnn).
+(tljax.learn.tlnn). The literal reading is available as ``TLNNConfig(inner="soft")``
+(tljax.learn.tlnn.soft_node_values / train_soft_tlnn): trainable soft inner operators, trained
+through the recurrence; it is far slower and, on the data measured, no better (issue note).
 """
 
 from __future__ import annotations

@@ -7,9 +7,15 @@ up to ``max_depth``, whether the prefix is a subsequence of the trace.
   each depth the TLNN output layer is trained (tljax.learn.tlnn) and the MTA is read off as the
   prefixes whose weight exceeds 0.5. It is then pruned (a path is dropped, longest first, when
   that does not lower the training accuracy) and grown (a path is added while one fixes more
-  traces than its Occam cost; with noise 0, never one that covers a negative). The search stops
-  at the first depth whose training accuracy reaches ``1 - noise - tolerance``; if no depth
-  does, the most accurate one (the shallowest on ties) is returned.
+  traces than its Occam cost; with noise 0, never one that covers a negative, and any path
+  that fixes a positive without covering a negative). Deepening reaches the first depth whose
+  training accuracy is ``>= 1 - noise - tolerance``, then looks further: with noise, until
+  ``lookahead`` (2) depths in a row fail to lower ``errors + occam * Σ|s|``; with clean labels,
+  until the fit is consistent or ``max_depth`` is reached. The cheapest depth from the first
+  one that reached the threshold on is returned (clean: fewest errors, then shortest); if no
+  depth reaches it, the most accurate one (the shallowest on ties). ``TLNNConfig(lookahead=0,
+  clean_until_consistent=False, consistent_grow=False)`` restores the earlier rule "stop at
+  the first depth that reaches the threshold".
 * ``method="ilp"``: the smallest consistent set of paths by total length (tljax.learn.ilp); hard
   constraints when ``noise == 0`` (falling back to the soft form if the labels are contradictory
   or no MTA within ``max_depth`` fits them), soft ones with a cost per misclassified trace
@@ -20,12 +26,13 @@ Compiled functions are cached per shape: trace sets are padded to a bucketed num
 training form pads its count of ones to a power of two, so fits on different targets of the same
 size reuse one compilation per depth.
 
-Which learner where (paper section 5.1 data, 6 letters, 1024 traces, 40 targets; numbers in the
-issue note): both reach ~0.998 test accuracy on clean labels and ~0.997-0.998 with 2% noise; the
-ILP is exact, so its recovery is the fair ceiling, and the TLNN came within one or two targets
-of it. The ILP was faster on clean labels (hard set cover, ~0.2 s) and 2-3x slower than the TLNN
-on noisy ones (soft form, ~1.1 s). The ILP's worst case is exponential (HiGHS time limit); the
-TLNN's cost is fixed per shape and grows with |Σ|^max_depth.
+Which learner where (paper section 5.1 data, 6 letters, 1024 traces, 40 targets, seed 0;
+numbers in the issue note): both reach ~0.997-0.998 test accuracy on clean labels and with 2%
+noise. Recovery: clean, TLNN 12/40 vs ILP 11/40; noisy, TLNN 7/40 vs ILP 9/40 (the ILP's soft
+form breaks ties and borderline paths better there). The ILP was faster on clean labels (hard
+set cover, ~0.2 s vs ~0.35 s) and 2x slower on noisy ones (soft form, ~1.1 s vs ~0.5 s). The
+ILP's worst case is exponential (HiGHS time limit); the TLNN's cost is fixed per shape and
+grows with |Σ|^max_depth.
 """
 
 from __future__ import annotations
@@ -41,11 +48,18 @@ import numpy as np
 
 from tljax.learn import ilp as ilp_lib
 from tljax.learn.features import node_values, prefix_table
-from tljax.learn.tlnn import DEFAULT_INIT_LOGIT, SparseNodeValues, train_tlnn
+from tljax.learn.tlnn import (
+    DEFAULT_INIT_LOGIT,
+    DEFAULT_INNER_INIT_LOGIT,
+    SparseNodeValues,
+    train_soft_tlnn,
+    train_tlnn,
+)
 from tljax.logic.mta import MTA, validate_alphabet
 from tljax.logic.traces import strings_to_array
 
 METHODS = ("tlnn", "ilp")
+INNER_MODES = ("exact", "soft")
 DEFAULT_MAX_TRACE_LEN = 64
 MAX_PREFIX_NODES = 200_000  # |Σ|^1 + ... + |Σ|^depth; beyond this the dense layers do not fit
 SPARSE_DENSITY = 0.05  # below this fraction of ones, train on the ones' coordinates
@@ -70,6 +84,29 @@ class TLNNConfig:
         prune: drop extracted paths that do not help the training accuracy.
         grow: after pruning, add paths greedily while one pays for itself under the same Occam
             trade-off the penalty expresses (see ``_grow``).
+        lookahead: once a depth reaches the accuracy threshold, deepening goes on until this
+            many further depths in a row failed to lower the description cost (see
+            ``_description_cost``); the cheapest depth from the threshold on is returned.
+            0 restores "stop at the first depth that reaches the threshold". 2 by default: a
+            missed path of length ``d + 2`` cannot show at depth ``d + 1``.
+        clean_until_consistent: with clean labels (``noise == 0``), ignore ``lookahead`` and
+            deepen until the training accuracy is 1 or ``max_depth`` is reached, like the exact
+            learner's hard constraints; the result is still the cheapest depth from the
+            threshold on (fewest errors, then shortest).
+        consistent_grow: with clean labels (``noise == 0``) extracted paths that cover a
+            negative trace are dropped before the grow step (the labels prove them wrong), and
+            the grow step adds any path that fixes a missed positive and covers no negative,
+            however few traces it fixes: a positive left uncovered is an error the data proves.
+        inner: ``"exact"`` (default): inner nodes computed crisply once per trace set, only the
+            output layer is trained (tljax.learn.features explains why). ``"soft"``: equation
+            (4) with equation (1)'s soft conjunction and disjunction, two trainable weights per
+            operator per node, trained with the output layer through the whole recurrence
+            (tljax.learn.tlnn.train_soft_tlnn); the same extraction, prune, grow and
+            deepening follow. Much slower (it backpropagates through ``T`` steps of ``N x P``
+            soft values) and less accurate on the paper's data; see the issue note.
+        inner_init_logit: ``inner="soft"`` only: initial logit of every inner weight.
+        soft_learning_rate: ``inner="soft"`` only: Adam step size (used instead of
+            ``learning_rate``; 0.2 is unstable through the soft recurrence).
     """
 
     num_steps: int = 200
@@ -80,6 +117,12 @@ class TLNNConfig:
     tolerance: float = 0.002
     prune: bool = True
     grow: bool = True
+    lookahead: int = 2
+    clean_until_consistent: bool = True
+    consistent_grow: bool = True
+    inner: str = "exact"
+    inner_init_logit: float = DEFAULT_INNER_INIT_LOGIT
+    soft_learning_rate: float = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,9 +214,13 @@ def fit_mta(
     trace_array = validate_traces(traces, alphabet, max_trace_len)
     label_array = validate_labels(labels, trace_array.shape[0])
     config = TLNNConfig() if config is None else config
+    if config.inner not in INNER_MODES:
+        raise ValueError(f"config.inner must be one of {INNER_MODES}, got {config.inner!r}")
+    if not isinstance(config.lookahead, int) or config.lookahead < 0:
+        raise ValueError(f"config.lookahead must be an int >= 0, got {config.lookahead!r}")
 
     compile_s = 0.0
-    values, seconds = _node_values(trace_array, num_letters, max_depth)
+    values, padded_traces, seconds = _node_values(trace_array, num_letters, max_depth)
     compile_s += seconds
     num_traces = trace_array.shape[0]
     table = prefix_table(num_letters, max_depth)
@@ -214,37 +261,96 @@ def fit_mta(
     needed = 1.0 - noise - config.tolerance
     occam = (config.noisy_occam if noise > 0 else config.occam) / num_traces
     depth_keys = jax.random.split(key, max_depth)
+    per_trace_occam = config.noisy_occam if noise > 0 else config.occam
     tried: list[tuple[float, int, np.ndarray]] = []
+    reached = None  # index in ``tried`` of the first depth that reached ``needed``
+    best_cost, stale = None, 0
     for depth in range(1, max_depth + 1):
         columns_here = table.columns_up_to(depth)
-        if sparse:
-            inside = one_columns < columns_here
-            node_input, nnz = _pad_sparse(one_rows[inside], one_columns[inside], padded_rows)
-        else:
-            node_input, nnz = dense_values[:, :columns_here], 0
-        train, seconds = _compiled_train(padded_rows, columns_here, nnz, config.num_steps)
-        compile_s += seconds
         jitter = INIT_JITTER * jax.random.normal(depth_keys[depth - 1], (columns_here,))
-        result = train(
-            node_input, labels_f, mask,
-            jnp.asarray(table.lengths[:columns_here], jnp.float32),
-            jnp.float32(config.learning_rate), jnp.float32(occam),
-            jnp.float32(config.init_logit) + jitter,
-        )
+        lengths_here = jnp.asarray(table.lengths[:columns_here], jnp.float32)
+        if config.inner == "soft":
+            train, seconds = _compiled_soft_train(
+                padded_traces.shape, num_letters, depth, config.num_steps
+            )
+            compile_s += seconds
+            result = train(
+                padded_traces, labels_f, mask, lengths_here,
+                jnp.float32(config.soft_learning_rate), jnp.float32(occam),
+                jnp.float32(config.init_logit) + jitter, jnp.float32(config.inner_init_logit),
+            )
+        else:
+            if sparse:
+                inside = one_columns < columns_here
+                node_input, nnz = _pad_sparse(one_rows[inside], one_columns[inside], padded_rows)
+            else:
+                node_input, nnz = dense_values[:, :columns_here], 0
+            train, seconds = _compiled_train(padded_rows, columns_here, nnz, config.num_steps)
+            compile_s += seconds
+            result = train(
+                node_input, labels_f, mask, lengths_here,
+                jnp.float32(config.learning_rate), jnp.float32(occam),
+                jnp.float32(config.init_logit) + jitter,
+            )
         columns = np.flatnonzero(np.asarray(result.logits) > 0.0)  # w > 0.5
         if config.prune:
             columns = _prune(host_values, label_array, columns, table.lengths)
+        candidates = [columns]
+        if config.consistent_grow and config.grow and noise == 0 and columns.size:
+            # Trusted labels prove a path that covers a negative wrong: also try without such
+            # paths, letting grow refill their positives with paths that cover no negative
+            # (e.g. ``dff`` -> ``edff``); the better of the two (errors, then length) is kept,
+            # so contradictory labels (the same trace both ways) cannot make it worse.
+            covers_negative = host_values[~label_array][:, columns].any(axis=0)
+            if covers_negative.any():
+                candidates.append(columns[~covers_negative])
         if config.grow:
-            per_trace_occam = config.noisy_occam if noise > 0 else config.occam
-            columns = _grow(
-                host_values[:, :columns_here], label_array, columns, table.lengths,
-                per_trace_occam, trust_labels=noise == 0,
-            )
+            candidates = [
+                _grow(
+                    host_values[:, :columns_here], label_array, chosen, table.lengths,
+                    per_trace_occam, trust_labels=noise == 0,
+                    consistent=config.consistent_grow and noise == 0,
+                )
+                for chosen in candidates
+            ]
+        columns = min(
+            candidates,
+            key=lambda chosen: (
+                -_accuracy(host_values, label_array, chosen), int(table.lengths[chosen].sum())
+            ),
+        )
         accuracy = _accuracy(host_values, label_array, columns)
         tried.append((accuracy, depth, columns))
-        if accuracy >= needed:
+        if accuracy >= 1.0:
             break
-    best_accuracy, best_depth, best_columns = max(tried, key=lambda item: (item[0], -item[1]))
+        if reached is None and accuracy >= needed:
+            reached = len(tried) - 1
+        if reached is not None:
+            cost = _description_cost(
+                accuracy, columns, table.lengths, num_traces, per_trace_occam, clean=noise == 0
+            )
+            if best_cost is None or cost < best_cost:
+                best_cost, stale = cost, 0
+            else:
+                stale += 1
+            patience = (
+                max_depth if noise == 0 and config.clean_until_consistent else config.lookahead
+            )
+            if stale >= max(patience, 1) or (len(tried) - 1 == reached and patience == 0):
+                break
+    if reached is None or tried[-1][0] >= 1.0:
+        best_accuracy, best_depth, best_columns = max(tried, key=lambda item: (item[0], -item[1]))
+    else:
+        best_accuracy, best_depth, best_columns = min(
+            tried[reached:],
+            key=lambda item: (
+                _description_cost(
+                    item[0], item[2], table.lengths, num_traces, per_trace_occam,
+                    clean=noise == 0,
+                ),
+                item[1],
+            ),
+        )
     return FitResult(
         mta=_columns_to_mta(best_columns, strings, alphabet, max_depth),
         depth=best_depth, train_accuracy=best_accuracy, method="tlnn",
@@ -323,8 +429,10 @@ def _bucket_rows(num_traces: int) -> int:
     return max(256, 1 << (num_traces - 1).bit_length())
 
 
-def _node_values(traces: np.ndarray, num_letters: int, depth: int) -> tuple[jax.Array, float]:
-    """bool[N_pad, P] node values of the padded trace set, and the seconds spent compiling."""
+def _node_values(
+    traces: np.ndarray, num_letters: int, depth: int
+) -> tuple[jax.Array, jax.Array, float]:
+    """bool[N_pad, P] node values, the int8[N_pad, T_pad] padded traces, compile seconds."""
     num_traces, length = traces.shape
     # Even lengths up to 16 (the paper's traces are <= 10), then multiples of 16 (RL traces):
     # few shapes, so few compilations, and little scan time wasted on padding.
@@ -333,7 +441,8 @@ def _node_values(traces: np.ndarray, num_letters: int, depth: int) -> tuple[jax.
     padded = np.full((rows, columns), -1, np.int8)
     padded[:num_traces, :length] = traces
     compute, seconds = _compiled_node_values(rows, columns, num_letters, depth)
-    return compute(jnp.asarray(padded)), seconds
+    padded = jnp.asarray(padded)
+    return compute(padded), padded, seconds
 
 
 @functools.lru_cache(maxsize=64)
@@ -402,6 +511,43 @@ def _compiled_train(rows: int, columns: int, nnz: int, num_steps: int):
     return compiled, (seconds if fresh else 0.0)
 
 
+@functools.lru_cache(maxsize=32)
+def _compiled_soft_train_cached(
+    trace_shape: tuple[int, int], num_letters: int, depth: int, num_steps: int
+):
+    """Compiled soft-inner TLNN training for one (padded trace shape, K, depth, steps)."""
+    f32 = jnp.float32
+    num_prefixes = sum(num_letters**length for length in range(1, depth + 1))
+    fn = jax.jit(
+        lambda traces, labels, mask, lengths, lr, occam, init, inner: train_soft_tlnn(
+            traces, labels, mask, lengths, num_letters=num_letters, depth=depth,
+            num_steps=num_steps, learning_rate=lr, occam=occam, init_logit=init,
+            inner_init_logit=inner,
+        )
+    )
+    rows = trace_shape[0]
+    shapes = (
+        jax.ShapeDtypeStruct(trace_shape, jnp.int8), jax.ShapeDtypeStruct((rows,), f32),
+        jax.ShapeDtypeStruct((rows,), f32), jax.ShapeDtypeStruct((num_prefixes,), f32),
+        jax.ShapeDtypeStruct((), f32), jax.ShapeDtypeStruct((), f32),
+        jax.ShapeDtypeStruct((num_prefixes,), f32), jax.ShapeDtypeStruct((), f32),
+    )
+    start = time.perf_counter()
+    compiled = fn.lower(*shapes).compile()
+    return compiled, time.perf_counter() - start
+
+
+def _compiled_soft_train(
+    trace_shape: tuple[int, int], num_letters: int, depth: int, num_steps: int
+):
+    hits = _compiled_soft_train_cached.cache_info().hits
+    compiled, seconds = _compiled_soft_train_cached(
+        tuple(trace_shape), num_letters, depth, num_steps
+    )
+    fresh = _compiled_soft_train_cached.cache_info().hits == hits
+    return compiled, (seconds if fresh else 0.0)
+
+
 @functools.lru_cache(maxsize=16)
 def _prefix_strings(alphabet: str, depth: int) -> list[str]:
     return prefix_table(len(alphabet), depth).strings(alphabet)
@@ -410,6 +556,29 @@ def _prefix_strings(alphabet: str, depth: int) -> list[str]:
 def _accuracy(values: np.ndarray, labels: np.ndarray, columns: np.ndarray) -> float:
     predicted = values[:, columns].any(axis=1) if columns.size else np.zeros_like(labels)
     return float(np.mean(predicted == labels))
+
+
+def _description_cost(
+    accuracy: float,
+    columns: np.ndarray,
+    lengths: np.ndarray,
+    num_traces: int,
+    occam: float,
+    *,
+    clean: bool,
+) -> float | tuple[float, float]:
+    """What deepening minimises past the threshold: training errors against total path length.
+
+    Noisy labels: ``errors + occam * Σ|s|``, the TLNN's own Occam trade-off in trace units.
+    Clean labels: errors first, then ``Σ|s|`` (a tuple, compared lexicographically), as the
+    exact learner's hard constraints do: with trusted labels a deeper path that fixes even one
+    trace is worth its length.
+    """
+    errors = round((1.0 - accuracy) * num_traces)
+    total = float(lengths[columns].sum()) if columns.size else 0.0
+    if clean:
+        return (float(errors), total)
+    return errors + occam * total
 
 
 def _prune(
@@ -441,9 +610,10 @@ def _grow(
     occam: float,
     *,
     trust_labels: bool,
+    consistent: bool = False,
     max_rounds: int = 64,
 ) -> np.ndarray:
-    """Adds columns greedily while the best one has ``gain > occam * |s|``.
+    """Adds columns greedily while the best one has ``gain > occam * |s|`` (or ``gain > 0``).
 
     ``gain`` is the net number of training traces a column would fix: misclassified positives it
     covers minus the uncovered negatives it would cover. With ``trust_labels`` (noise 0) a
@@ -451,6 +621,8 @@ def _grow(
     own Occam penalty in trace units (λ N |s|). Thresholding a trained TLNN can miss a path
     whose positives are few: their push is shared by the many long subsequences that only those
     traces hold, so no single weight crosses 0.5. Ties go to the shorter, then the lower, column.
+    With ``consistent`` (clean labels only), any column with ``gain > 0`` that covers no
+    uncovered negative is added, best score first, even below the Occam threshold.
     """
     kept = list(columns)
     cover = values[:, columns].any(axis=1) if columns.size else np.zeros(labels.shape, bool)
@@ -464,8 +636,10 @@ def _grow(
         score = gain - occam * lengths[: values.shape[1]]
         if trust_labels:
             score = np.where(broken > 0, -np.inf, score)
+        if consistent:
+            score = np.where(gain > 0, score, -np.inf)
         best = int(np.argmax(score))  # argmax takes the first maximum: the shorter column
-        if score[best] <= 0:
+        if score[best] == -np.inf or (score[best] <= 0 and not consistent):
             break
         kept.append(best)
         cover |= values[:, best]

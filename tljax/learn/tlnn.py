@@ -208,3 +208,208 @@ def train_tlnn(
     return TrainResult(
         logits=params["params"]["output_logits"], final_loss=loss_fn(params)
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Soft inner nodes (TLNNConfig(inner="soft")): equation (4) with equation (1)'s operators.
+# ---------------------------------------------------------------------------------------------
+
+DEFAULT_INNER_INIT_LOGIT = 20.0  # sigmoid(20) ~ 1 - 2e-9: inner operators start near crisp
+
+
+def _soft_activation_from_log(log_product: jax.Array) -> jax.Array:
+    """``P(exp S) = -1 / (-1 + S) = 1 / (1 - S)`` for ``S <= 0``, float[...] in (0, 1]."""
+    return 1.0 / (1.0 - log_product)
+
+
+def soft_conjunction(
+    inputs: jax.Array, logits: jax.Array, epsilon: float = DEFAULT_EPSILON
+) -> jax.Array:
+    """Equation (1)'s weighted conjunction ``P(prod_j (1 - w_j (1 - x_j) + ε))``.
+
+    Args:
+        inputs: float[..., n] values ``x`` in [0, 1].
+        logits: float[..., n] (broadcastable) logits of ``w = sigmoid(logits)``.
+        epsilon: ε of equation (1).
+
+    Returns:
+        float[...], computed from the log of the product (DESIGN.md); ``1 - w (1 - x)`` is
+        written ``sigmoid(-θ) + w x`` so that it keeps precision as ``w -> 1``.
+    """
+    weights = jax.nn.sigmoid(logits)
+    terms = jax.nn.sigmoid(-logits) + weights * inputs
+    return _soft_activation_from_log(jnp.sum(jnp.log(terms + epsilon), axis=-1))
+
+
+def soft_disjunction(
+    inputs: jax.Array, logits: jax.Array, epsilon: float = DEFAULT_EPSILON
+) -> jax.Array:
+    """Equation (1)'s weighted disjunction ``1 - P(prod_j (1 - x_j w_j + ε))``.
+
+    Args:
+        inputs: float[..., n] values ``x`` in [0, 1].
+        logits: float[..., n] (broadcastable) logits of ``w = sigmoid(logits)``.
+        epsilon: ε of equation (1).
+
+    Returns:
+        float[...]; ``1 - x w`` is written ``(1 - x) + x sigmoid(-θ)``.
+    """
+    terms = (1.0 - inputs) + inputs * jax.nn.sigmoid(-logits)
+    return disjunction_from_log(jnp.sum(jnp.log(terms + epsilon), axis=-1))
+
+
+def soft_node_values(
+    traces: jax.Array,
+    conj_logits: jax.Array,
+    disj_logits: jax.Array,
+    *,
+    num_letters: int,
+    depth: int,
+    epsilon: float = DEFAULT_EPSILON,
+) -> jax.Array:
+    """Final node values of equation (4) with the soft operators of equation (1).
+
+    ``V(e, t, s) = Disj([V(e, t-1, s), Conj([V(e, t-1, s[:-1]), e[s[-1], t]], wc_s)], wd_s)``,
+    ``V(e, -1, s) = 0``, the empty prefix is 1; a padding step (letter -1) leaves every node as
+    it was. Column order as in :func:`tljax.learn.features.prefix_table`.
+
+    Args:
+        traces: int[N, T] letter indices, -1 = no letter.
+        conj_logits: float[P, 2] logits of each node's conjunction weights (parent, letter).
+        disj_logits: float[P, 2] logits of each node's disjunction weights (previous value,
+            conjunction).
+        num_letters: K.
+        depth: L; ``P = sum_{l<=L} K^l``.
+        epsilon: ε.
+
+    Returns:
+        float32[N, P] in [0, 1].
+    """
+    num_traces = traces.shape[0]
+    sizes = [num_letters**length for length in range(1, depth + 1)]
+    chex.assert_shape((conj_logits, disj_logits), (sum(sizes), 2))
+    starts = [sum(sizes[:i]) for i in range(depth)]
+    conj = [conj_logits[a : a + n] for a, n in zip(starts, sizes, strict=True)]
+    disj = [disj_logits[a : a + n] for a, n in zip(starts, sizes, strict=True)]
+    initial = tuple(jnp.zeros((num_traces, n), jnp.float32) for n in sizes)
+    letter_ids = jnp.arange(num_letters, dtype=jnp.int32)
+
+    def step(layers: tuple, letters: jax.Array) -> tuple[tuple, None]:
+        letters = letters.astype(jnp.int32)
+        entered = (letters[:, None] == letter_ids[None, :]).astype(jnp.float32)  # [N, K]
+        present = (letters >= 0)[:, None]
+        updated = []
+        for length in range(depth):
+            if length == 0:
+                parent = jnp.ones((num_traces, num_letters), jnp.float32)
+            else:
+                previous_layer = layers[length - 1]  # V(e, t-1, s[:-1])
+                parent = jnp.repeat(previous_layer, num_letters, axis=1)
+            letter = jnp.tile(entered, (1, sizes[length] // num_letters))
+            both = jnp.stack([parent, letter], axis=-1)
+            conjunction = soft_conjunction(both, conj[length], epsilon)
+            value = soft_disjunction(
+                jnp.stack([layers[length], conjunction], axis=-1), disj[length], epsilon
+            )
+            updated.append(jnp.where(present, value, layers[length]))
+        return tuple(updated), None
+
+    final, _ = jax.lax.scan(step, initial, jnp.swapaxes(traces, 0, 1))
+    return jnp.concatenate(final, axis=1)
+
+
+class SoftTLNN(nn.Module):
+    """The whole TLNN with soft inner nodes: trainable conjunction, disjunction and output.
+
+    Attributes:
+        num_letters: K.
+        depth: L.
+        init_logit: initial output logit (low, DESIGN.md).
+        inner_init_logit: initial logit of every inner weight.
+        epsilon: ε of equation (1).
+    """
+
+    num_letters: int
+    depth: int
+    init_logit: float = DEFAULT_INIT_LOGIT
+    inner_init_logit: float = DEFAULT_INNER_INIT_LOGIT
+    epsilon: float = DEFAULT_EPSILON
+
+    @nn.compact
+    def __call__(self, traces: jax.Array) -> jax.Array:
+        """Log-sum ``S`` of the output disjunction, float[N], for int[N, T] traces."""
+        num_prefixes = sum(self.num_letters**length for length in range(1, self.depth + 1))
+        inner = nn.initializers.constant(self.inner_init_logit)
+        conj_logits = self.param("conj_logits", inner, (num_prefixes, 2), jnp.float32)
+        disj_logits = self.param("disj_logits", inner, (num_prefixes, 2), jnp.float32)
+        output_logits = self.param(
+            "output_logits", nn.initializers.constant(self.init_logit), (num_prefixes,),
+            jnp.float32,
+        )
+        values = soft_node_values(
+            traces, conj_logits, disj_logits,
+            num_letters=self.num_letters, depth=self.depth, epsilon=self.epsilon,
+        )
+        terms = (1.0 - values) + values * jax.nn.sigmoid(-output_logits)[None, :]
+        return jnp.sum(jnp.log(terms + self.epsilon), axis=1)
+
+
+@functools.partial(jax.jit, static_argnames=("num_letters", "depth", "num_steps"))
+def train_soft_tlnn(
+    traces: jax.Array,
+    labels: jax.Array,
+    trace_mask: jax.Array,
+    prefix_lengths: jax.Array,
+    *,
+    num_letters: int,
+    depth: int,
+    num_steps: int,
+    learning_rate: jax.Array,
+    occam: jax.Array,
+    init_logit: jax.Array,
+    inner_init_logit: jax.Array,
+) -> TrainResult:
+    """Trains the soft TLNN (inner and output weights) with Adam, full batch, in one scan.
+
+    Same loss as :func:`train_tlnn` (cross-entropy plus the Occam penalty on the output
+    weights); the inner weights are trained too and carry no penalty.
+
+    Args:
+        traces: int8[N, T] letter indices, -1 = no letter.
+        labels: float32[N].
+        trace_mask: float32[N].
+        prefix_lengths: float32[P].
+        num_letters: K.
+        depth: L, with ``P = sum_{l<=L} K^l``.
+        num_steps: Adam steps.
+        learning_rate: float[].
+        occam: float[], λ.
+        init_logit: float[] or float[P], initial output logits.
+        inner_init_logit: float[], initial logit of every inner weight.
+
+    Returns:
+        A :class:`TrainResult` (``logits`` are the output logits).
+    """
+    chex.assert_rank(prefix_lengths, 1)
+    num_prefixes = prefix_lengths.shape[0]
+    model = SoftTLNN(num_letters=num_letters, depth=depth)
+    inner = jnp.full((num_prefixes, 2), inner_init_logit, jnp.float32)
+    params = {"params": {
+        "conj_logits": inner, "disj_logits": inner,
+        "output_logits": jnp.full((num_prefixes,), init_logit, jnp.float32),
+    }}
+    optimizer = optax.adam(learning_rate)
+
+    def loss_fn(params: dict) -> jax.Array:
+        log_sum = model.apply(params, traces)
+        weights = jax.nn.sigmoid(params["params"]["output_logits"])
+        return tlnn_loss(log_sum, labels, trace_mask, weights, prefix_lengths, occam)
+
+    def step(carry: tuple, _: None) -> tuple[tuple, None]:
+        params, opt_state = carry
+        grads = jax.grad(loss_fn)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), None
+
+    (params, _), _ = jax.lax.scan(step, (params, optimizer.init(params)), None, length=num_steps)
+    return TrainResult(logits=params["params"]["output_logits"], final_loss=loss_fn(params))
