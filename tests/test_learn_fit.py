@@ -162,6 +162,28 @@ def test_grow_adds_a_missed_path_and_respects_trusted_labels():
     assert grown.size == 0
 
 
+@pytest.mark.parametrize("clean", [True, False])
+def test_swap_replaces_a_near_miss_path(clean):
+    from tljax.learn.fit import _swap
+
+    # Columns: 0 = "a" (every negative holds it), 1 = "dbce" (a near miss: two positives and a
+    # negative), 2 = "bcbe" (the target's: positives 0-3), 3 = "bcbef" (also positive 4, but
+    # longer than the path it would replace, so out of the swap's reach).
+    values = np.asarray([
+        [0, 1, 1, 1], [0, 1, 1, 1], [0, 0, 1, 1], [0, 0, 1, 1], [0, 0, 0, 1],
+        [1, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0],
+    ], bool)
+    labels = np.asarray([True] * 5 + [False] * 3)
+    lengths = np.asarray([1, 4, 4, 5])
+    swapped = _swap(values, values.astype(np.float32), labels, np.asarray([1]), lengths, 0.7,
+                    clean=clean)
+    np.testing.assert_array_equal(swapped, [2])  # 3 errors -> 1, same length
+    # A set no swap improves is returned as it is.
+    kept = _swap(values, values.astype(np.float32), labels, np.asarray([2]), lengths, 0.7,
+                 clean=clean)
+    np.testing.assert_array_equal(kept, [2])
+
+
 def test_clean_deepening_goes_past_the_threshold_to_fit_a_rare_path():
     # One positive trace needs "cdef"; the rest is "ab". 511/512 reaches the 0.998 threshold at
     # depth 2, so the old rule stopped there; trusted labels keep deepening until consistent.

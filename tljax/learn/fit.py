@@ -8,7 +8,9 @@ up to ``max_depth``, whether the prefix is a subsequence of the trace.
   prefixes whose weight exceeds 0.5. It is then pruned (a path is dropped, longest first, when
   that does not lower the training accuracy) and grown (a path is added while one fixes more
   traces than its Occam cost; with noise 0, never one that covers a negative, and any path
-  that fixes a positive without covering a negative). Deepening reaches the first depth whose
+  that fixes a positive without covering a negative), then improved by a local search
+  (``TLNNConfig.swap``, on by default): one path at a time is replaced by the prefix node of
+  no greater length that lowers the description cost most. Deepening reaches the first depth whose
   training accuracy is ``>= 1 - noise - tolerance``, then looks further: with noise, until
   ``lookahead`` (2) depths in a row fail to lower ``errors + occam * Σ|s|``; with clean labels,
   until the fit is consistent or ``max_depth`` is reached. The cheapest depth from the first
@@ -28,11 +30,11 @@ size reuse one compilation per depth.
 
 Which learner where (paper section 5.1 data, 6 letters, 1024 traces, 40 targets, seed 0;
 numbers in the issue note): both reach ~0.997-0.998 test accuracy on clean labels and with 2%
-noise. Recovery: clean, TLNN 12/40 vs ILP 11/40; noisy, TLNN 7/40 vs ILP 9/40 (the ILP's soft
-form breaks ties and borderline paths better there). The ILP was faster on clean labels (hard
-set cover, ~0.2 s vs ~0.35 s) and 2x slower on noisy ones (soft form, ~1.1 s vs ~0.5 s). The
-ILP's worst case is exponential (HiGHS time limit); the TLNN's cost is fixed per shape and
-grows with |Σ|^max_depth.
+noise. Recovery: clean, TLNN 12/40 vs ILP 11/40; noisy, TLNN 8/40 with the swap step (7/40
+without) vs ILP 9/40 (the ILP's soft form breaks cost ties better there). The ILP was faster
+on clean labels (hard set cover, ~0.2 s vs ~0.35 s) and 2x slower on noisy ones (soft form,
+~1.1 s vs ~0.5 s). The ILP's worst case is exponential (HiGHS time limit); the TLNN's cost is
+fixed per shape and grows with |Σ|^max_depth.
 """
 
 from __future__ import annotations
@@ -107,6 +109,9 @@ class TLNNConfig:
         inner_init_logit: ``inner="soft"`` only: initial logit of every inner weight.
         soft_learning_rate: ``inner="soft"`` only: Adam step size (used instead of
             ``learning_rate``; 0.2 is unstable through the soft recurrence).
+        swap: after prune and grow, a local search (see ``_swap``): replace one extracted path
+            by the prefix node of no greater length that lowers the description cost most
+            (noisy: ``errors + occam * Σ|s|``; clean: errors, then ``Σ|s|``), while one does.
     """
 
     num_steps: int = 200
@@ -123,6 +128,7 @@ class TLNNConfig:
     inner: str = "exact"
     inner_init_logit: float = DEFAULT_INNER_INIT_LOGIT
     soft_learning_rate: float = 0.05
+    swap: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,6 +271,7 @@ def fit_mta(
     tried: list[tuple[float, int, np.ndarray]] = []
     reached = None  # index in ``tried`` of the first depth that reached ``needed``
     best_cost, stale = None, 0
+    values_f = None  # float32 copy of host_values for the swap step's products, made once
     for depth in range(1, max_depth + 1):
         columns_here = table.columns_up_to(depth)
         jitter = INIT_JITTER * jax.random.normal(depth_keys[depth - 1], (columns_here,))
@@ -310,6 +317,16 @@ def fit_mta(
                     host_values[:, :columns_here], label_array, chosen, table.lengths,
                     per_trace_occam, trust_labels=noise == 0,
                     consistent=config.consistent_grow and noise == 0,
+                )
+                for chosen in candidates
+            ]
+        if config.swap:
+            if values_f is None:
+                values_f = host_values.astype(np.float32)
+            candidates = [
+                _swap(
+                    host_values[:, :columns_here], values_f[:, :columns_here], label_array,
+                    chosen, table.lengths, per_trace_occam, clean=noise == 0,
                 )
                 for chosen in candidates
             ]
@@ -644,6 +661,71 @@ def _grow(
         kept.append(best)
         cover |= values[:, best]
     return np.sort(np.asarray(kept, np.int64))
+
+
+def _swap(
+    values: np.ndarray,
+    values_f: np.ndarray,
+    labels: np.ndarray,
+    columns: np.ndarray,
+    lengths: np.ndarray,
+    occam: float,
+    *,
+    clean: bool,
+    max_rounds: int = 16,
+) -> np.ndarray:
+    """Local search: swaps one chosen column for another no longer one while that pays.
+
+    Each round, for every chosen column ``i`` and every column ``c`` with ``|c| <= |i|`` not
+    already chosen, the cost of the set with ``c`` in place of ``i`` is computed at once for all
+    ``c``: with ``free`` the traces the other chosen columns leave uncovered, the errors are
+    ``#(covered negatives) + #(free positives) - (free_pos - free_neg) · values[:, c]``, one
+    float32 matrix-vector product per chosen column. The best swap over all ``(i, c)`` is made if
+    it strictly lowers the cost (noisy: ``errors + occam * Σ|s|``; ``clean``: errors first, then
+    ``Σ|s|``); otherwise the search stops. It fixes a thresholded path that is a near miss of
+    the target's (e.g. ``dbce`` for ``bcbe``), which neither prune nor grow can.
+
+    Args:
+        values: bool[N, P] node values (the columns the current depth may use).
+        values_f: the same as float32[N, P].
+        labels: bool[N] training labels.
+        columns: int[C] chosen column indices (< P).
+        lengths: int[>= P] path length of each column.
+        occam: Occam cost per unit of path length, in traces (noisy labels only).
+        clean: compare errors first, then total length.
+        max_rounds: most swaps made.
+
+    Returns:
+        int64[C] the chosen columns after the swaps, sorted.
+    """
+    kept = np.asarray(columns, np.int64).copy()
+    if kept.size == 0:
+        return kept
+    lengths = np.asarray(lengths[: values.shape[1]], np.float64)
+    error_weight, length_weight = (1e4, 1.0) if clean else (1.0, occam)
+    positives, negatives = labels, ~labels
+    for _ in range(max_rounds):
+        count = values[:, kept].sum(axis=1, dtype=np.int64)  # [N]
+        total = float(lengths[kept].sum())
+        errors = int(np.sum((count > 0) != labels))
+        best_cost, best_slot, best_column = error_weight * errors + length_weight * total, -1, -1
+        for slot, column in enumerate(kept):
+            free = (count - values[:, column]) == 0  # [N] uncovered by the other columns
+            base = int(np.sum(~free & negatives) + np.sum(free & positives))
+            weight = (free & negatives).astype(np.float32) - (free & positives).astype(np.float32)
+            swapped_errors = base + weight @ values_f  # [P]
+            cost = error_weight * swapped_errors + length_weight * (
+                total - lengths[column] + lengths
+            )
+            cost = np.where(lengths <= lengths[column], cost, np.inf)
+            cost[kept] = np.inf
+            candidate = int(np.argmin(cost))  # first minimum: the shorter, then lower, column
+            if cost[candidate] < best_cost - 1e-6:
+                best_cost, best_slot, best_column = float(cost[candidate]), slot, candidate
+        if best_slot < 0:
+            break
+        kept[best_slot] = best_column
+    return np.sort(kept)
 
 
 def _columns_to_mta(columns: np.ndarray, strings: list[str], alphabet: str, max_depth: int) -> MTA:
