@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from tljax.logic import TaskState, path_lengths
+
 LOSSES = ("mse", "huber", "bce")
 
 
@@ -76,7 +78,7 @@ def path_status(paths: jax.Array, pointers: jax.Array, next_pointers: jax.Array)
         ``(alive, completed)``, both ``bool[num_paths]``: ``alive`` = a real path not yet finished
         before the step (only those carry a loss); ``completed`` = alive and finished by the step.
     """
-    lengths = jnp.sum(paths >= 0, axis=-1, dtype=jnp.int32)
+    lengths = path_lengths(TaskState(paths=paths, pointers=pointers))
     alive = (lengths > 0) & (pointers.astype(jnp.int32) < lengths)
     completed = alive & (next_pointers.astype(jnp.int32) >= lengths)
     return alive, completed

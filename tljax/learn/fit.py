@@ -277,8 +277,9 @@ def fit_mta(
         jitter = INIT_JITTER * jax.random.normal(depth_keys[depth - 1], (columns_here,))
         lengths_here = jnp.asarray(table.lengths[:columns_here], jnp.float32)
         if config.inner == "soft":
-            train, seconds = _compiled_soft_train(
-                padded_traces.shape, num_letters, depth, config.num_steps
+            train, seconds = _compile_once(
+                _compiled_soft_train_cached,
+                tuple(padded_traces.shape), num_letters, depth, config.num_steps,
             )
             compile_s += seconds
             result = train(
@@ -292,7 +293,9 @@ def fit_mta(
                 node_input, nnz = _pad_sparse(one_rows[inside], one_columns[inside], padded_rows)
             else:
                 node_input, nnz = dense_values[:, :columns_here], 0
-            train, seconds = _compiled_train(padded_rows, columns_here, nnz, config.num_steps)
+            train, seconds = _compile_once(
+                _compiled_train_cached, padded_rows, columns_here, nnz, config.num_steps
+            )
             compile_s += seconds
             result = train(
                 node_input, labels_f, mask, lengths_here,
@@ -457,7 +460,9 @@ def _node_values(
     rows, columns = _bucket_rows(num_traces), max(2, -(-length // step) * step)
     padded = np.full((rows, columns), -1, np.int8)
     padded[:num_traces, :length] = traces
-    compute, seconds = _compiled_node_values(rows, columns, num_letters, depth)
+    compute, seconds = _compile_once(
+        _compiled_node_values_cached, rows, columns, num_letters, depth
+    )
     padded = jnp.asarray(padded)
     return compute(padded), padded, seconds
 
@@ -470,10 +475,11 @@ def _compiled_node_values_cached(rows: int, columns: int, num_letters: int, dept
     return compiled, time.perf_counter() - start
 
 
-def _compiled_node_values(rows: int, columns: int, num_letters: int, depth: int):
-    hits = _compiled_node_values_cached.cache_info().hits
-    compiled, seconds = _compiled_node_values_cached(rows, columns, num_letters, depth)
-    fresh = _compiled_node_values_cached.cache_info().hits == hits
+def _compile_once(cached, *args):
+    """``(compiled, seconds)`` from an lru-cached compiler; seconds is 0.0 on a cache hit."""
+    hits = cached.cache_info().hits
+    compiled, seconds = cached(*args)
+    fresh = cached.cache_info().hits == hits
     return compiled, (seconds if fresh else 0.0)
 
 
@@ -521,13 +527,6 @@ def _compiled_train_cached(rows: int, columns: int, nnz: int, num_steps: int):
     return compiled, time.perf_counter() - start
 
 
-def _compiled_train(rows: int, columns: int, nnz: int, num_steps: int):
-    hits = _compiled_train_cached.cache_info().hits
-    compiled, seconds = _compiled_train_cached(rows, columns, nnz, num_steps)
-    fresh = _compiled_train_cached.cache_info().hits == hits
-    return compiled, (seconds if fresh else 0.0)
-
-
 @functools.lru_cache(maxsize=32)
 def _compiled_soft_train_cached(
     trace_shape: tuple[int, int], num_letters: int, depth: int, num_steps: int
@@ -552,17 +551,6 @@ def _compiled_soft_train_cached(
     start = time.perf_counter()
     compiled = fn.lower(*shapes).compile()
     return compiled, time.perf_counter() - start
-
-
-def _compiled_soft_train(
-    trace_shape: tuple[int, int], num_letters: int, depth: int, num_steps: int
-):
-    hits = _compiled_soft_train_cached.cache_info().hits
-    compiled, seconds = _compiled_soft_train_cached(
-        tuple(trace_shape), num_letters, depth, num_steps
-    )
-    fresh = _compiled_soft_train_cached.cache_info().hits == hits
-    return compiled, (seconds if fresh else 0.0)
 
 
 @functools.lru_cache(maxsize=16)

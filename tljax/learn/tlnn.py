@@ -153,6 +153,19 @@ class TrainResult(struct.PyTreeNode):
     final_loss: jax.Array
 
 
+def _adam_steps(loss_fn, params: dict, optimizer, num_steps: int) -> dict:
+    """``num_steps`` optimiser steps on ``loss_fn(params)`` inside one ``lax.scan``."""
+
+    def step(carry: tuple, _: None) -> tuple[tuple, None]:
+        params, opt_state = carry
+        grads = jax.grad(loss_fn)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), None
+
+    (params, _), _ = jax.lax.scan(step, (params, optimizer.init(params)), None, length=num_steps)
+    return params
+
+
 @functools.partial(jax.jit, static_argnames=("num_steps",))
 def train_tlnn(
     node_values: NodeValues,
@@ -198,13 +211,7 @@ def train_tlnn(
         weights = jax.nn.sigmoid(params["params"]["output_logits"])
         return tlnn_loss(log_sum, labels, trace_mask, weights, prefix_lengths, occam)
 
-    def step(carry: tuple, _: None) -> tuple[tuple, None]:
-        params, opt_state = carry
-        grads = jax.grad(loss_fn)(params)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), None
-
-    (params, _), _ = jax.lax.scan(step, (params, optimizer.init(params)), None, length=num_steps)
+    params = _adam_steps(loss_fn, params, optimizer, num_steps)
     return TrainResult(
         logits=params["params"]["output_logits"], final_loss=loss_fn(params)
     )
@@ -405,11 +412,5 @@ def train_soft_tlnn(
         weights = jax.nn.sigmoid(params["params"]["output_logits"])
         return tlnn_loss(log_sum, labels, trace_mask, weights, prefix_lengths, occam)
 
-    def step(carry: tuple, _: None) -> tuple[tuple, None]:
-        params, opt_state = carry
-        grads = jax.grad(loss_fn)(params)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), None
-
-    (params, _), _ = jax.lax.scan(step, (params, optimizer.init(params)), None, length=num_steps)
+    params = _adam_steps(loss_fn, params, optimizer, num_steps)
     return TrainResult(logits=params["params"]["output_logits"], final_loss=loss_fn(params))
