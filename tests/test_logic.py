@@ -82,6 +82,13 @@ def test_equality_ignores_order_duplicates_and_capacity():
         (lambda: logic.strings_to_array(["abc"], "abc", max_len=2), r"trace 0 has length 3"),
         (lambda: logic.encode(MTA.parse("abc", "abc"), max_depth=2), r"length 3 > max_depth=2"),
         (lambda: logic.encode(MTA.parse("a|b", "abc"), max_paths=1), r"2 paths > max_paths=1"),
+        (
+            lambda: logic.progress(
+                logic.TaskState(paths=jnp.zeros((3, 2, 4), jnp.int8), pointers=jnp.zeros((3, 2))),
+                jnp.int32(0),
+            ),
+            r"progress takes one task: paths must have shape .*, got \(3, 2, 4\)",
+        ),
         (lambda: logic.flip_labels(jax.random.key(0), jnp.zeros(4, bool), 1.5), r"fraction"),
         (
             lambda: logic.DFA(np.zeros((2, 3), int), np.zeros(2, bool), "ab"),

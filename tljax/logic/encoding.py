@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,10 +50,19 @@ def encode(mta: MTA, *, max_paths: int | None = None, max_depth: int | None = No
     return TaskState(paths=jnp.asarray(paths), pointers=jnp.zeros((max_paths,), jnp.int8))
 
 
+def _check_unbatched(paths, caller: str) -> None:
+    """Raises a ValueError (at trace time, before compiling) unless ``paths`` is rank 2."""
+    if paths.ndim != 2:
+        raise ValueError(
+            f"{caller} takes one task: paths must have shape [max_paths, max_depth], got "
+            f"{tuple(paths.shape)} (jax.vmap it for a batch)"
+        )
+
+
 def decode(task: TaskState, alphabet: str, **mta_kwargs) -> MTA:
     """The MTA of a single (unbatched) task state's paths, ignoring pointers, on the host."""
     paths = np.asarray(task.paths)
-    chex.assert_rank(paths, 2)
+    _check_unbatched(paths, "decode")
     max_paths, max_depth = paths.shape
     mta_kwargs = {"max_paths": max_paths, "max_depth": max_depth, **mta_kwargs}
     texts = ["".join(alphabet[i] for i in row if i >= 0) for row in paths if row[0] >= 0]
@@ -78,7 +86,7 @@ def progress(task: TaskState, letter: jax.Array) -> TaskState:
         task: a single task (unbatched; vmap for batches).
         letter: int scalar, a letter index or -1.
     """
-    chex.assert_rank(task.paths, 2)
+    _check_unbatched(task.paths, "progress")
     max_depth = task.paths.shape[-1]
     pointers = task.pointers.astype(jnp.int32)
     expected = jnp.take_along_axis(
@@ -111,7 +119,7 @@ def remaining_suffixes(task: TaskState) -> jax.Array:
 
     A finished path and an unused slot are all -1.
     """
-    chex.assert_rank(task.paths, 2)
+    _check_unbatched(task.paths, "remaining_suffixes")
     max_depth = task.paths.shape[-1]
     index = (
         jnp.arange(max_depth, dtype=jnp.int32)[None, :] + task.pointers.astype(jnp.int32)[:, None]
