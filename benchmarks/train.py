@@ -6,7 +6,12 @@ config and for peers timed in the same process, interleaved: without HER, and ac
 updates). Each row has ``ratio_to_default`` (env-step throughput ratio). Figures on a shared
 2-core CPU move by +-30% between runs; compare rows of one run only.
 
-Usage: python benchmarks/train.py [--env Letter-7x7] [--chunk 100] [--repeats 3]
+``--conv`` instead times one gradient step of the observation CNN's two layers (batch 128 on the
+env's observation) with ``flax.linen.Conv`` and with ``tljax.networks.PatchConv``, inside a
+``lax.scan`` and outside one: XLA:CPU runs convolutions inside loops several times slower
+(jax-ml/jax#12868), which is why the shield uses ``PatchConv``.
+
+Usage: python benchmarks/train.py [--env Letter-7x7] [--chunk 100] [--repeats 3] [--conv]
 """
 
 from __future__ import annotations
@@ -28,7 +33,11 @@ def main() -> None:
     parser.add_argument("--env", default="Letter-7x7")
     parser.add_argument("--chunk", type=int, default=100, help="iterations per timed chunk")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--conv", action="store_true", help="time nn.Conv vs PatchConv")
     args = parser.parse_args()
+    if args.conv:
+        conv_rows(args.env, args.repeats)
+        return
     base = default_config(args.env).replace(chunk_iterations=args.chunk)
     variants = {
         "default": base,
@@ -75,6 +84,69 @@ def main() -> None:
             "env_steps_per_s": round(steps, 1),
             "updates_per_s": round(updates, 1),
             "ratio_to_default": round(steps / default_rate, 3),
+            "device": str(jax.devices()[0]),
+        }))  # fmt: skip
+
+
+def conv_rows(env_name: str, repeats: int, steps: int = 20) -> None:
+    """Prints ms per gradient step of the CNN's conv layers, in and out of a scan."""
+    import flax.linen as nn
+
+    from tljax.agents.pretrain import make_env
+    from tljax.networks import PatchConv
+
+    env, params = make_env(env_name, 64)
+    obs = jnp.ones((128, *env.observation_shape(params)), jnp.float32)
+
+    def make(layer):
+        class Net(nn.Module):
+            @nn.compact
+            def __call__(self, x):
+                for i, ch in enumerate((16, 32)):
+                    x = nn.relu(layer(ch, (3, 3), strides=(2, 2), name=f"Conv_{i}")(x))
+                return x.sum()
+
+        return Net()
+
+    layers = {
+        "flax_conv": lambda *a, **k: nn.Conv(*a, padding="SAME", **k),
+        "patch_conv": PatchConv,
+    }
+    rows = {}
+    for name, layer in layers.items():
+        net = make(layer)
+        p = net.init(jax.random.key(0), obs)
+
+        def grad_step(p, net=net):
+            g = jax.grad(lambda q: net.apply(q, obs))(p)
+            return jax.tree.map(lambda a, b: a - 1e-3 * b, p, g)
+
+        in_scan = jax.jit(
+            lambda p, f=grad_step: jax.lax.scan(lambda q, _: (f(q), None), p, None, length=steps)[0]
+        )
+        outside = jax.jit(grad_step)
+        jax.block_until_ready((in_scan(p), outside(p)))
+        t_scan, t_out = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(in_scan(p))
+            t_scan.append((time.perf_counter() - t0) / steps)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                p_out = outside(p)
+            jax.block_until_ready(p_out)
+            t_out.append((time.perf_counter() - t0) / steps)
+        rows[name] = (statistics.median(t_scan), statistics.median(t_out))
+    for name, (t_scan, t_out) in rows.items():
+        print(json.dumps({
+            "benchmark": "cnn_grad_step",
+            "variant": name,
+            "env": env_name,
+            "batch": 128,
+            "repeats": repeats,
+            "ms_in_scan": round(1e3 * t_scan, 3),
+            "ms_outside_scan": round(1e3 * t_out, 3),
+            "in_scan_ratio_to_flax_conv": round(t_scan / rows["flax_conv"][0], 3),
             "device": str(jax.devices()[0]),
         }))  # fmt: skip
 

@@ -8,9 +8,10 @@ the latest in-loop evaluation success (greedy, fresh layouts, fresh tasks of the
 Each run ends with a success-per-level evaluation. Writes ``curves.csv``, ``final.json`` and
 ``shield_pretraining.png`` (curriculum level and evaluation success vs env steps) to ``--out``.
 
-Seeds run one after another, not under ``vmap``: the loop's ``lax.cond`` (updates once the
-replay is warm, evaluation every ``eval_every`` iterations) would become a ``select`` under
-``vmap``, running the evaluation on every iteration.
+All seeds of a variant train together under ``vmap`` (``Trainer.make_chunk(..., seeds=True)``:
+the seeds share the iteration counter, so the update and evaluation conditionals stay
+conditionals). ``--minutes`` is the budget of one variant, all its seeds together. The figure
+shows the median over seeds and their range.
 
 Usage::
 
@@ -39,43 +40,55 @@ FIELDS = ("env", "variant", "seed", "iteration", "env_steps", "wall_s", "level",
           "eval_level")  # fmt: skip
 
 
-def run_one(env: str, variant: str, seed: int, iterations: int, minutes: float, chunk: int,
-            final_episodes: int) -> tuple[list[dict], dict]:  # fmt: skip
-    """Trains one variant; returns its per-chunk rows and final per-level success."""
-    config = with_ablation(default_config(env), variant).replace(seed=seed, chunk_iterations=chunk)
+def run_variant(env: str, variant: str, seeds: list[int], iterations: int, minutes: float,
+                chunk: int, final_episodes: int) -> tuple[list[dict], list[dict]]:  # fmt: skip
+    """Trains one variant for all ``seeds`` at once under ``vmap``; returns per-chunk rows and
+    the final per-level success of each seed."""
+    config = with_ablation(default_config(env), variant).replace(chunk_iterations=chunk)
     trainer = make_train(config)
-    state = jax.jit(trainer.init)(jax.random.key(seed))
-    fn = jax.jit(trainer.make_chunk(chunk), donate_argnums=0)
+    keys = jnp.stack([jax.random.key(seed) for seed in seeds])
+    state = jax.jit(jax.vmap(trainer.init))(keys)
+    fn = jax.jit(trainer.make_chunk(chunk, seeds=True), donate_argnums=0)
     rows, start = [], time.perf_counter()
-    while int(state.iteration) < iterations and time.perf_counter() - start < 60 * minutes:
-        state, metrics = fn(state, jnp.int32(min(chunk, iterations - int(state.iteration))))
-        m = jax.tree.map(np.asarray, metrics)
-        evals = m.eval_success >= 0
-        rows.append({
-            "env": env, "variant": variant, "seed": seed,
-            "iteration": int(state.iteration),
-            "env_steps": int(state.iteration) * config.num_envs,
-            "wall_s": round(time.perf_counter() - start, 1),
-            "level": int(state.level),
-            "eval_success": float(m.eval_success[evals][-1]) if evals.any() else float("nan"),
-            "eval_level": int(m.eval_level[evals][-1]) if evals.any() else -1,
-        })  # fmt: skip
+    last_eval = np.full(len(seeds), np.nan)
+    while int(state.iteration[0]) < iterations and time.perf_counter() - start < 60 * minutes:
+        state, metrics = fn(state, jnp.int32(min(chunk, iterations - int(state.iteration[0]))))
+        m = jax.tree.map(np.asarray, metrics)  # [chunk, num_seeds]
+        wall = round(time.perf_counter() - start, 1)
+        for i, seed in enumerate(seeds):
+            evals = m.eval_success[:, i] >= 0
+            rows.append({
+                "env": env, "variant": variant, "seed": seed,
+                "iteration": int(state.iteration[i]),
+                "env_steps": int(state.iteration[i]) * config.num_envs,
+                "wall_s": wall,
+                "level": int(state.level[i]),
+                "eval_success": float(m.eval_success[evals, i][-1]) if evals.any() else np.nan,
+                "eval_level": int(m.eval_level[evals, i][-1]) if evals.any() else -1,
+            })  # fmt: skip
+            if evals.any():
+                last_eval[i] = m.eval_success[evals, i][-1]
+    wall = round(time.perf_counter() - start, 1)
     levels = tuple(range(1, config.top_level + 1))
-    success = evaluate_levels(
-        trainer, state.params, jax.random.fold_in(jax.random.key(seed), 0xE7A1), levels,
-        final_episodes,
-    )  # fmt: skip
-    final = {
-        "env": env, "variant": variant, "seed": seed, "iterations": int(state.iteration),
-        "env_steps": int(state.iteration) * config.num_envs, "level": int(state.level),
-        "wall_s": round(time.perf_counter() - start, 1),
-        "success_per_level": {str(k): round(v, 4) for k, v in success.items()},
-    }  # fmt: skip
-    return rows, final
+    finals = []
+    for i, seed in enumerate(seeds):
+        params = jax.tree.map(lambda x, i=i: x[i], state.params)
+        success = evaluate_levels(
+            trainer, params, jax.random.fold_in(jax.random.key(seed), 0xE7A1), levels,
+            final_episodes,
+        )  # fmt: skip
+        finals.append({
+            "env": env, "variant": variant, "seed": seed, "iterations": int(state.iteration[i]),
+            "env_steps": int(state.iteration[i]) * config.num_envs, "level": int(state.level[i]),
+            "wall_s_all_seeds": wall, "num_seeds_vmapped": len(seeds),
+            "success_per_level": {str(k): round(v, 4) for k, v in success.items()},
+        })  # fmt: skip
+    return rows, finals
 
 
 def plot(rows: list[dict], path: str) -> None:
-    """Curriculum level and evaluation success vs env steps, one column per env."""
+    """Curriculum level and evaluation success vs env steps, one column per env: the median over
+    seeds as a line, the range over seeds shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -85,18 +98,25 @@ def plot(rows: list[dict], path: str) -> None:
     fig, axes = plt.subplots(2, len(envs), figsize=(6 * len(envs), 7), squeeze=False)
     for col, env in enumerate(envs):
         for variant in ABLATIONS:
-            for seed in sorted({r["seed"] for r in rows if r["env"] == env}):
-                run = (env, variant, seed)
-                sel = [r for r in rows if (r["env"], r["variant"], r["seed"]) == run]
-                if not sel:
-                    continue
-                x = [r["env_steps"] for r in sel]
-                label = f"{variant} s{seed}"
-                axes[0, col].step(x, [r["level"] for r in sel], where="post", label=label,
-                                  alpha=0.8)  # fmt: skip
-                done = [r for r in sel if np.isfinite(r["eval_success"])]  # chunks with an eval
-                axes[1, col].plot([r["env_steps"] for r in done],
-                                  [r["eval_success"] for r in done], label=label, alpha=0.8)
+            sel = [r for r in rows if r["env"] == env and r["variant"] == variant]
+            seeds = sorted({r["seed"] for r in sel})
+            if not sel:
+                continue
+            steps = sorted({r["env_steps"] for r in sel})
+            for row, field in ((0, "level"), (1, "eval_success")):
+                table = np.full((len(seeds), len(steps)), np.nan)
+                for r in sel:
+                    table[seeds.index(r["seed"]), steps.index(r["env_steps"])] = r[field]
+                if field == "eval_success":  # carry the latest evaluation forward
+                    for t in range(1, len(steps)):
+                        gap = np.isnan(table[:, t])
+                        table[gap, t] = table[gap, t - 1]
+                ok = ~np.isnan(table).any(0)
+                x = np.asarray(steps)[ok]
+                lo, mid, hi = np.percentile(table[:, ok], [0, 50, 100], axis=0)
+                label = f"{variant} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''})"
+                (line,) = axes[row, col].plot(x, mid, label=label)
+                axes[row, col].fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
         axes[0, col].set_title(f"{env}: curriculum level (6 = mixed phase)")
         axes[1, col].set_title(f"{env}: greedy success at the current level")
         axes[1, col].set_xlabel("env steps")
@@ -112,7 +132,8 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(ABLATIONS), choices=ABLATIONS)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--iterations", type=int, default=200_000)
-    parser.add_argument("--minutes", type=float, default=10.0, help="budget per run")
+    parser.add_argument("--minutes", type=float, default=10.0,
+                        help="budget per variant (all seeds together)")
     parser.add_argument("--chunk", type=int, default=250)
     parser.add_argument("--final-episodes", type=int, default=500)
     parser.add_argument("--out", default=os.path.join("results", "shield_pretraining"))
@@ -131,20 +152,19 @@ def main() -> None:
     all_rows, finals = [], []
     for env in args.envs:
         for variant in args.variants:
-            for seed in args.seeds:
-                rows, final = run_one(env, variant, seed, args.iterations, args.minutes,
-                                      args.chunk, args.final_episodes)  # fmt: skip
-                all_rows += rows
-                finals.append(final)
+            rows, variant_finals = run_variant(env, variant, args.seeds, args.iterations,
+                                               args.minutes, args.chunk, args.final_episodes)
+            all_rows += rows
+            finals += variant_finals
+            for final in variant_finals:
                 print(json.dumps(final), flush=True)
-                with open(os.path.join(args.out, "curves.csv"), "w", newline="") as f:
-                    writer = csv.DictWriter(f, fieldnames=FIELDS)
-                    writer.writeheader()
-                    writer.writerows(all_rows)
-                with open(os.path.join(args.out, "final.json"), "w") as f:
-                    json.dump(finals, f, indent=2)
-                plot(all_rows, os.path.join(args.out, "shield_pretraining.png"))
-
+            with open(os.path.join(args.out, "curves.csv"), "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=FIELDS)
+                writer.writeheader()
+                writer.writerows(all_rows)
+            with open(os.path.join(args.out, "final.json"), "w") as f:
+                json.dump(finals, f, indent=2)
+            plot(all_rows, os.path.join(args.out, "shield_pretraining.png"))
 
 if __name__ == "__main__":
     main()

@@ -1,22 +1,32 @@
 """Shield Q-network: shapes, range, per-graph independence of the batched jraph GNN, task value."""
 
 import chex
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tljax.networks import PathGCN, PathGNN, PathLSTM, ShieldQNetwork, suffix_graphs, task_value
+from tljax.networks import (
+    PatchConv,
+    PathGCN,
+    PathGNN,
+    PathLSTM,
+    ShieldQNetwork,
+    suffix_graphs,
+    task_value,
+)
 
 SUFFIXES = jnp.array(
     [[[0, 1, 2, -1, -1], [3, -1, -1, -1, -1]], [[2, 1, 0, 3, 3], [-1, -1, -1, -1, -1]]], jnp.int8
 )
 
 
+@pytest.mark.parametrize("task_planes", [0, 3])
 @pytest.mark.parametrize("encoder", ["gnn"])  # the encoders alone are tested per graph below
-def test_shield_q_shapes_and_range(encoder):
+def test_shield_q_shapes_and_range(encoder, task_planes):
     net = ShieldQNetwork(num_actions=4, num_letters=4, path_encoder=encoder, features=8, hidden=16,
-                         obs_features=16)  # fmt: skip
+                         obs_features=16, task_planes=task_planes)  # fmt: skip
     obs = jax.random.bernoulli(jax.random.key(0), 0.2, (2, 7, 7, 6)).astype(jnp.uint8)
     params = jax.jit(net.init)(jax.random.key(1), obs, SUFFIXES)
     q = jax.jit(net.apply)(params, obs, SUFFIXES)
@@ -63,3 +73,35 @@ def test_unknown_encoder_raises():
     net = ShieldQNetwork(num_actions=4, num_letters=4, path_encoder="mlp")
     with pytest.raises(ValueError, match="path_encoder"):
         net.init(jax.random.key(0), jnp.zeros((1, 7, 7, 6)), SUFFIXES[:1])
+
+
+@pytest.mark.parametrize("shape", [(11, 11, 14), (7, 7, 10), (6, 6, 16), (4, 4, 16), (5, 8, 3)])
+@pytest.mark.parametrize("strides", [(1, 1), (2, 2), (2, 1)])
+def test_patch_conv_equals_flax_conv(shape, strides):
+    x = jax.random.normal(jax.random.key(0), (3, *shape))
+    reference = nn.Conv(8, (3, 3), strides=strides, padding="SAME")
+    params = reference.init(jax.random.key(1), x)
+    expected = reference.apply(params, x)
+    got = PatchConv(8, (3, 3), strides=strides).apply(params, x)  # the same parameter tree
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    grads = [
+        jax.grad(lambda p, m=m: (m.apply(p, x) ** 2).sum())(params)
+        for m in (reference, PatchConv(8, (3, 3), strides=strides))
+    ]
+    chex.assert_trees_all_close(grads[0], grads[1], rtol=1e-4, atol=1e-4)
+
+
+def test_task_planes_make_the_cnn_see_each_path():
+    """With early fusion the CNN input depends on the path: its gradient wrt the plane kernel is
+    nonzero, and one path's Q does not change when another path of the batch row changes."""
+    net = ShieldQNetwork(num_actions=4, num_letters=4, features=8, hidden=16, obs_features=16,
+                         task_planes=2)  # fmt: skip
+    obs = jax.random.bernoulli(jax.random.key(0), 0.2, (2, 7, 7, 6)).astype(jnp.uint8)
+    params = net.init(jax.random.key(1), obs, SUFFIXES)
+    grads = jax.grad(lambda p: net.apply(p, obs, SUFFIXES).sum())(params)
+    assert float(jnp.abs(grads["params"]["plane_encoder"]["kernel"]["kernel"]).sum()) > 0
+    other = SUFFIXES.at[:, 1].set(jnp.array([1, 2, -1, -1, -1], jnp.int8))
+    q, q_other = net.apply(params, obs, SUFFIXES), net.apply(params, obs, other)
+    np.testing.assert_allclose(q[:, 0], q_other[:, 0], rtol=1e-6)
+    assert not np.allclose(q[:, 1], q_other[:, 1])

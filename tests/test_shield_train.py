@@ -92,6 +92,32 @@ def test_chunk_size_invariance(trainer, chunk, trained):
     chex.assert_trees_all_equal(state.replay, states[4].replay)
 
 
+def test_seeds_under_vmap_match_single_seed_runs(trainer, trained):
+    """A vmapped stack of seeds 0 and 1 follows each seed's own single-seed run, with real
+    conditionals (evaluation runs only every eval_every iterations)."""
+    states, _ = trained
+    keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
+    stacked = jax.jit(jax.vmap(trainer.init))(keys)
+    multi = jax.jit(trainer.make_chunk(CHUNK, seeds=True))
+    single = jax.jit(trainer.make_chunk(CHUNK))
+    seed1 = jax.jit(trainer.init)(jax.random.key(1))
+    for _ in range(2):
+        stacked, metrics = multi(stacked, jnp.int32(CHUNK))
+        seed1, metrics1 = single(seed1, jnp.int32(CHUNK))
+    chex.assert_shape(metrics.loss, (CHUNK, 2))
+    evals = np.asarray(metrics.eval_success)
+    assert ((evals >= 0).sum(0) == 1).all()  # one evaluation per 50 iterations, per seed
+    for i, reference in ((0, states[2]), (1, seed1)):
+        got = jax.tree.map(lambda x, i=i: x[i], stacked)
+        assert int(got.iteration) == int(reference.iteration) == 2 * CHUNK
+        chex.assert_trees_all_close(got.params, reference.params, rtol=1e-4, atol=1e-5)
+        chex.assert_trees_all_equal(got.replay.size, reference.replay.size)
+        assert int(got.level) == int(reference.level)
+    np.testing.assert_allclose(evals[:, 1], np.asarray(metrics1.eval_success), atol=1e-6)
+    assert not np.allclose(stacked.params["params"]["head_out"]["kernel"][0],
+                           stacked.params["params"]["head_out"]["kernel"][1])  # fmt: skip
+
+
 def test_resume_equivalence_and_no_retrace(trainer, chunk, trained, tmp_path):
     """Save mid-run, restore into a fresh template, continue: same final params as unbroken."""
     states, _ = trained

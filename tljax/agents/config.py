@@ -43,7 +43,7 @@ class PretrainConfig:
     buffer_capacity: int = 32768
     batch_size: int = 128
     updates_per_iteration: int = 1
-    learning_starts: int = 2048  # transitions in replay before the first update
+    learning_starts: int = 2048  # env steps (num_envs per iteration) before the first update
     learning_rate: float = 5e-4
     max_grad_norm: float = 10.0
     gamma: float = 0.95
@@ -63,6 +63,7 @@ class PretrainConfig:
     obs_features: int = 128
     hidden: int = 128
     gnn_rounds: int = 2
+    task_planes: int = 0  # > 0: early fusion, see tljax.networks.ShieldQNetwork
     # Evaluation inside jit.
     eval_every: int = 500  # iterations
     eval_episodes: int = 128
@@ -99,6 +100,8 @@ class PretrainConfig:
                 f"config field 'path_encoder' must be one of {PATH_ENCODERS}, "
                 f"got {self.path_encoder!r}"
             )
+        if self.task_planes < 0:
+            raise ValueError(f"config field 'task_planes' must be >= 0, got {self.task_planes}")
         if self.her_episodes_per_iteration > self.num_envs:
             raise ValueError("config field 'her_episodes_per_iteration' must be <= num_envs")
         inserts = self.num_envs + self.her_episodes_per_iteration * self.max_episode_steps
@@ -155,5 +158,9 @@ def with_ablation(config: PretrainConfig, ablation: str) -> PretrainConfig:
 def default_config(env: str = "Letter-7x7") -> PretrainConfig:
     """The embedded default config for an env name (Letter or Maze)."""
     if env.startswith("Maze"):
-        return PretrainConfig(env=env, max_episode_steps=128, epsilon_decay_iterations=40000)
+        # task_planes: early fusion doubled level-1 success per env step on the Maze (0.36 vs 0.17
+        # at 64k steps, 0.53 vs 0.30 at 350k; late fusion plateaued near 0.35).
+        return PretrainConfig(
+            env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4
+        )
     return PretrainConfig(env=env)

@@ -185,10 +185,14 @@ class Trainer(NamedTuple):
         step: ``TrainState -> (TrainState, Metrics)``, one iteration.
         run: ``(TrainState, num_iterations) -> (TrainState, Metrics[num_iterations])``, a scan of
             ``step`` (``num_iterations`` static).
-        make_chunk: ``size -> chunk`` where ``chunk(state, n) -> (TrainState, Metrics[size])``
-            runs the first ``n <= size`` iterations of a scan of static length ``size`` (``n`` is
-            traced: one compile serves every ``n``; metrics of skipped iterations are zeros with
-            ``level = -1``).
+        make_chunk: ``(size, *, seeds=False) -> chunk`` where ``chunk(state, n) -> (TrainState,
+            Metrics[size])`` runs the first ``n <= size`` iterations of a scan of static length
+            ``size`` (``n`` is traced: one compile serves every ``n``; metrics of skipped
+            iterations are zeros with ``level = -1``). With ``seeds=True`` the state is a stack
+            of independent runs (``jax.vmap(init)(keys)``, leading axis ``[num_seeds]``) stepped
+            together under ``vmap``; metrics get a ``[size, num_seeds]`` shape. All seeds share
+            the iteration counter, so the update and evaluation conditionals stay conditionals;
+            each seed equals its own single-seed run up to float rounding.
         train: ``key -> (TrainState, Metrics[total_iterations])``, pure and jittable end to end.
         evaluate: ``(params, key, level, num_episodes, max_num_paths=None) -> float32[]``
             greedy success rate within ``max_episode_steps`` on fresh layouts and fresh random
@@ -244,6 +248,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         obs_features=config.obs_features,
         hidden=config.hidden,
         gnn_rounds=config.gnn_rounds,
+        task_planes=config.task_planes,
     )
     optimizer = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)
@@ -416,7 +421,9 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         flat = jax.tree.map(lambda x: x.reshape(k * horizon, *x.shape[2:]), batch)
         return replay_add(replay, flat, valid.reshape(-1))
 
-    def step(state: TrainState) -> tuple[TrainState, Metrics]:
+    def step_at(state: TrainState, iteration: jax.Array) -> tuple[TrainState, Metrics]:
+        """One iteration; ``iteration`` (== ``state.iteration``) drives the ``lax.cond``s, so
+        that under ``vmap(step_at, in_axes=(0, None))`` they stay conditionals."""
         keys = jax.random.split(state.key, 9)
         key_next, key_eps, key_act, key_rand, key_env, key_reset, key_her, key_upd, key_eval = keys
         envs = state.envs
@@ -497,13 +504,13 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
                 losses.append(loss)
             return s, jnp.mean(jnp.stack(losses))
 
-        ready = state.replay.size >= config.learning_starts
+        ready = (iteration + 1) * n_envs >= config.learning_starts
         state, loss = jax.lax.cond(
             ready, do_updates, lambda s: (s, jnp.zeros((), jnp.float32)), state
         )
 
         # 6. evaluation and curriculum
-        run_eval = (state.iteration + 1) % config.eval_every == 0
+        run_eval = (iteration + 1) % config.eval_every == 0
         eval_level = jnp.minimum(state.level, config.top_level)
         success_rate = jax.lax.cond(
             run_eval,
@@ -531,19 +538,26 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         )
         return state, metrics
 
+    def step(state: TrainState) -> tuple[TrainState, Metrics]:
+        return step_at(state, state.iteration)
+
+    multi_step = jax.vmap(step_at, in_axes=(0, None))
+
     def run(state: TrainState, num_iterations: int) -> tuple[TrainState, Metrics]:
         return jax.lax.scan(lambda s, _: step(s), state, None, length=num_iterations)
 
-    def make_chunk(size: int):
+    def make_chunk(size: int, *, seeds: bool = False):
+        one_step = (lambda s: multi_step(s, s.iteration[0])) if seeds else step
+
         def chunk(state: TrainState, num_iterations: jax.Array) -> tuple[TrainState, Metrics]:
             def skip(s: TrainState) -> tuple[TrainState, Metrics]:
-                _, zeros = jax.eval_shape(step, s)
+                _, zeros = jax.eval_shape(one_step, s)
                 zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
-                return s, zeros.replace(level=jnp.int32(-1))
+                return s, zeros.replace(level=jnp.full(zeros.level.shape, -1, jnp.int32))
 
             def body(carry, i):
                 s, n = carry
-                s, m = jax.lax.cond(i < n, step, skip, s)
+                s, m = jax.lax.cond(i < n, one_step, skip, s)
                 return (s, n), m
 
             (state, _), metrics = jax.lax.scan(

@@ -1,10 +1,18 @@
 """tljax networks: observation CNN, skeleton-path encoders (jraph GNN, LSTM), shield Q-net."""
 
-from tljax.networks.encoders import ObservationCNN, PathGCN, PathGNN, PathLSTM, suffix_graphs
+from tljax.networks.encoders import (
+    ObservationCNN,
+    PatchConv,
+    PathGCN,
+    PathGNN,
+    PathLSTM,
+    suffix_graphs,
+)
 from tljax.networks.shield import ShieldQNetwork, task_value
 
 __all__ = [
     "ObservationCNN",
+    "PatchConv",
     "PathGNN",
     "PathGCN",
     "PathLSTM",

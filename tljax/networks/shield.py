@@ -17,6 +17,24 @@ from tljax.networks.encoders import ObservationCNN, PathGCN, PathGNN, PathLSTM
 PATH_ENCODERS = ("gnn", "gnn2", "lstm")
 
 
+class TaskPlanes(nn.Module):
+    """Path-conditioned 1x1 convolution: ``k`` planes per (observation, path) pair.
+
+    Attributes:
+        planes: ``k``, output planes per path.
+    """
+
+    planes: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, path_emb: jax.Array) -> jax.Array:
+        """``float32[B, P, H, W, k]`` from ``obs [B, H, W, C]`` and ``path_emb [B, P, E]``."""
+        channels = obs.shape[-1]
+        weights = nn.Dense(channels * self.planes, name="kernel")(path_emb)
+        weights = weights.reshape(*path_emb.shape[:2], channels, self.planes)
+        return jnp.einsum("bhwc,bpck->bphwk", obs, weights)
+
+
 class ShieldQNetwork(nn.Module):
     """Per-path reachability Q-network.
 
@@ -28,6 +46,11 @@ class ShieldQNetwork(nn.Module):
         obs_features: width of the observation embedding.
         hidden: width of the head's hidden layer.
         gnn_rounds: message-passing rounds of the GNN encoders.
+        task_planes: ``k > 0`` adds early fusion: each path's embedding sets the weights of a
+            1x1 convolution over the observation channels, whose ``k`` output planes (a learned
+            "where is what this path needs" map) are appended to the observation before the CNN.
+            The CNN then runs once per (observation, path) pair, ``num_paths`` times the cost.
+            0 (default) is late fusion only: the CNN runs once per observation.
     """
 
     num_actions: int
@@ -37,6 +60,7 @@ class ShieldQNetwork(nn.Module):
     obs_features: int = 128
     hidden: int = 128
     gnn_rounds: int = 2
+    task_planes: int = 0
 
     def setup(self):
         if self.path_encoder not in PATH_ENCODERS:
@@ -51,6 +75,8 @@ class ShieldQNetwork(nn.Module):
         else:
             self.task_encoder = PathLSTM(self.num_letters, self.features)
         self.path_gate = nn.Dense(self.obs_features)
+        if self.task_planes > 0:
+            self.plane_encoder = TaskPlanes(self.task_planes)
         self.head_hidden = nn.Dense(self.hidden)
         self.head_out = nn.Dense(self.num_actions)
 
@@ -64,9 +90,17 @@ class ShieldQNetwork(nn.Module):
         Returns:
             ``float32[batch, num_paths, num_actions]`` in (0, 1).
         """
-        obs_emb = self.obs_encoder(obs)  # [B, O]
         path_emb = self.task_encoder(suffixes)  # [B, P, 2F]
-        obs_b = jnp.broadcast_to(obs_emb[:, None], (*path_emb.shape[:-1], obs_emb.shape[-1]))
+        if self.task_planes > 0:
+            batch, num_paths = path_emb.shape[:2]
+            x = obs.astype(jnp.float32)  # [B, H, W, C]
+            planes = self.plane_encoder(x, path_emb)  # [B, P, H, W, k]
+            x = jnp.broadcast_to(x[:, None], (batch, num_paths, *x.shape[1:]))
+            x = jnp.concatenate([x, planes], -1).reshape(batch * num_paths, *x.shape[2:4], -1)
+            obs_b = self.obs_encoder(x).reshape(batch, num_paths, -1)  # [B, P, O]
+        else:
+            obs_emb = self.obs_encoder(obs)  # [B, O]
+            obs_b = jnp.broadcast_to(obs_emb[:, None], (*path_emb.shape[:-1], obs_emb.shape[-1]))
         # Additive and multiplicative interaction: the path gates observation features (which
         # letter to look for), which a concat alone learns slowly.
         x = jnp.concatenate([obs_b, path_emb, obs_b * self.path_gate(path_emb)], -1)
