@@ -11,6 +11,9 @@ Learners on the same data: the TLNN (``fit_mta(method="tlnn")``), the exact Occa
 subprocess with a per-instance timeout; a timeout counts as test accuracy 0.5, as in the paper).
 RPNI and SAT get one label per distinct trace (majority vote, ties dropped): both need
 consistent samples, and with noise a short trace can carry both labels.
+With noisy labels the TLNN and the ILP minimise the same objective, ``Σ|s| + error_cost *
+errors``, with ``error_cost`` derived from the 2% noise rate (``--error-cost mdl``, 2.17 path
+letters per wrong label) unless given.
 Metrics: test accuracy, recovery (the learned MTA/DFA is language-equivalent to the target,
 ``tljax.logic.equivalent``), fit time (compilation excluded and reported apart).
 
@@ -175,15 +178,20 @@ def run_sat(traces: list[str], labels: np.ndarray, timeout_s: float) -> tuple[DF
 def evaluate(
     instance: dict, setting: str, learner: str, sat_timeout_s: float,
     config: TLNNConfig | None = None, max_depth: int = 5,
+    error_cost: float | None = None,
 ) -> dict:
-    """Fits one learner on one instance and setting; returns the CSV row's metric fields."""
+    """Fits one learner on one instance and setting; returns the CSV row's metric fields.
+
+    ``error_cost`` (path letters per wrong label, ``None`` = derived from the noise rate) is
+    passed to ``fit_mta`` for both the TLNN and the ILP.
+    """
     traces, labels = instance["train"], instance["labels"][setting]
     noise = 0.02 if setting == "noisy" else 0.0
     target = instance["target"]
     row = {"timed_out": False, "compile_s": 0.0, "depth": "", "learned": ""}
     if learner in ("tlnn", "ilp"):
         result = fit_mta(traces, labels, ALPHABET, method=learner, noise=noise, key=0,
-                         config=config, max_depth=max_depth)
+                         config=config, max_depth=max_depth, error_cost=error_cost)
         predict = result.mta.satisfied_by
         row.update(
             fit_s=result.fit_s, compile_s=result.compile_s, depth=result.depth,
@@ -285,11 +293,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="longest target path (5 in the paper)")
     parser.add_argument("--max-depth", type=int, default=5, help="TLNN/ILP max_depth")
     parser.add_argument(
+        "--error-cost", default="mdl",
+        help="noisy labels: path letters per wrong label, for the TLNN and the ILP alike; "
+        "'mdl' = derived from the noise rate (tljax.learn.fit.mdl_error_cost)",
+    )
+    parser.add_argument(
         "--baselines-from", default=None,
         help="results.csv of an earlier run with the same --seed/--train/--test: rows of the "
         "learners not named in --learners are copied from it (checked against the targets)",
     )
     args = parser.parse_args(argv)
+    error_cost = None if args.error_cost == "mdl" else float(args.error_cost)
     if args.quick:
         args.targets, args.sat_timeout = 4, 5.0
     learners = [name for name in args.learners.split(",") if name]
@@ -332,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
                         rows.append(old)
                         continue
                     metrics = evaluate(instance, setting, learner, args.sat_timeout,
-                                       config, args.max_depth)
+                                       config, args.max_depth, error_cost)
                     row = {
                         "setting": setting, "target_id": target_id, "seed": seed,
                         "num_paths": len(target.paths), "total_length": target.total_length,

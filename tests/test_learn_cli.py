@@ -82,3 +82,15 @@ def test_python_dash_m_tljax_learn(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert json.loads(out.read_text())["mta"] == "ab"
+
+
+def test_error_cost_option_is_passed_and_checked(tmp_path, capsys):
+    traces = tmp_path / "labelled.jsonl"
+    write_traces(traces, "ab", "abc", num=64)
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["learn", "--traces", "x", "--alphabet", "ab"])
+    assert args.error_cost is None  # derived from --noise by default
+    code = cli.main(["learn", "--traces", str(traces), "--alphabet", "abc", "--noise", "0.02",
+                     "--error-cost", "0", "--method", "ilp"])
+    assert code == 2 and "error_cost must be a number > 0" in capsys.readouterr().err

@@ -203,3 +203,124 @@ def test_clean_deepening_goes_past_the_threshold_to_fit_a_rare_path():
     deep = [p for p in new.mta.paths if p != "ab"]
     # It must cover the trace "cdef" (so it is a subsequence of it) and no negative.
     assert len(deep) == 1 and len(deep[0]) >= 3 and is_subsequence(deep[0], "cdef")
+
+
+def test_mdl_error_cost_and_error_cost_validation():
+    from tljax.learn.fit import mdl_error_cost
+
+    assert mdl_error_cost(0.02, 6) == pytest.approx(np.log(49) / np.log(6))  # ~2.17 letters
+    assert mdl_error_cost(0.1, 2) == pytest.approx(np.log(9) / np.log(2))
+    with pytest.raises(ValueError, match="noise must be in"):
+        mdl_error_cost(0.0, 6)
+    with pytest.raises(ValueError, match="num_letters must be >= 2"):
+        mdl_error_cost(0.02, 1)
+    with pytest.raises(ValueError, match="error_cost must be a number > 0"):
+        fit_mta(["ab"], [True], ALPHABET, noise=0.02, error_cost=0.0)
+
+
+def test_grow_adds_a_path_on_an_exact_cost_tie_only_with_the_tie_rule():
+    from tljax.learn.fit import _grow
+
+    # Column 1 (length 4) fixes exactly 2 missed positives: gain 2 = 0.5 * 4, a tie.
+    values = np.asarray([[1, 0], [0, 1], [0, 1], [0, 0], [1, 0]], bool)
+    labels = np.asarray([True, True, True, False, False])
+    lengths = np.asarray([1, 4])
+    start = np.asarray([0], np.int64)
+    grown = _grow(values, labels, start, lengths, 0.5, trust_labels=False, add_ties=True)
+    np.testing.assert_array_equal(grown, [0, 1])
+    grown = _grow(values, labels, start, lengths, 0.5, trust_labels=False, add_ties=False)
+    np.testing.assert_array_equal(grown, [0])
+
+
+def test_noisy_prune_by_cost_and_its_tie_rule():
+    from tljax.learn.fit import _prune
+
+    # Column 0 = "a" covers positives 0-3; column 1 (length 4) alone covers positive 4;
+    # column 2 (length 4) alone covers positives 5 and 6; trace 7 is a negative.
+    values = np.zeros((8, 3), bool)
+    values[:4, 0] = True
+    values[4, 1] = True
+    values[5:7, 2] = True
+    labels = np.asarray([True] * 7 + [False])
+    lengths = np.asarray([1, 4, 4])
+    columns = np.asarray([0, 1, 2])
+    # Accuracy-only prune keeps everything (each column fixes some positive).
+    np.testing.assert_array_equal(_prune(values, labels, columns, lengths), [0, 1, 2])
+    # Cost prune at 0.5 per letter: column 1 saves 2 letters' cost for 1 error, dropped;
+    # column 2 ties (2 errors for 2), kept only when fewer errors win ties.
+    np.testing.assert_array_equal(
+        _prune(values, labels, columns, lengths, occam=0.5, keep_ties=True), [0, 2])
+    np.testing.assert_array_equal(
+        _prune(values, labels, columns, lengths, occam=0.5, keep_ties=False), [0])
+
+
+def test_swap_prefers_fewer_errors_among_equal_cost_swaps():
+    from tljax.learn.fit import _swap
+
+    # Positives 0-4, negatives 5-7. Chosen column 0 (length 4) covers positives 0, 1 and
+    # negative 5: 4 errors, cost 4 + 0.5 * 4 = 6. Column 1 (length 2) covers positives 0, 1:
+    # 3 errors, cost 4. Column 2 (length 4) covers positives 0-2: 2 errors, cost 4, a tie.
+    labels = np.asarray([True] * 5 + [False] * 3)
+    values = np.zeros((8, 3), bool)
+    values[[0, 1, 5], 0] = True
+    values[[0, 1], 1] = True
+    values[[0, 1, 2], 2] = True
+    lengths = np.asarray([4, 2, 4])
+    chosen = np.asarray([0])
+    f32 = values.astype(np.float32)
+    tie_rule = _swap(values, f32, labels, chosen, lengths, 0.5, clean=False,
+                     fewer_errors_on_ties=True)
+    np.testing.assert_array_equal(tie_rule, [2])
+    first_minimum = _swap(values, f32, labels, chosen, lengths, 0.5, clean=False)
+    np.testing.assert_array_equal(first_minimum, [1])  # the first (shorter) minimum
+
+
+def _tie_data():
+    # Target "ab" on short random traces, plus two positives "cdef" whose only path free of
+    # negatives is "cdef" itself (every shorter subsequence of it is a negative trace): adding
+    # "cdef" fixes 2 errors for 4 letters.
+    rng = np.random.default_rng(12)
+    traces = ["".join(rng.choice(list(ALPHABET), rng.integers(1, 4))) for _ in range(480)]
+    traces = [t for t in traces if "cdef" not in t]
+    negatives = ["cd", "ce", "cf", "de", "df", "ef", "cde", "cdf", "cef", "def"]
+    mta = MTA.parse("ab", ALPHABET)
+    labels = [mta.satisfied_by(t) for t in traces] + [False] * 10 + [True, True]
+    return traces + negatives + ["cdef", "cdef"], np.asarray(labels)
+
+
+@pytest.mark.parametrize(("error_cost", "expected"), [(1.5, "ab"), (2.5, "ab | cdef")])
+def test_both_learners_share_the_noisy_objective(error_cost, expected):
+    traces, labels = _tie_data()
+    for method in ("tlnn", "ilp"):
+        result = fit_mta(traces, labels, ALPHABET, method=method, noise=0.02, max_depth=4,
+                         error_cost=error_cost)
+        assert str(result.mta) == expected, (method, error_cost, str(result.mta))
+
+
+def test_tlnn_breaks_an_exact_noisy_cost_tie_towards_fewer_errors():
+    traces, labels = _tie_data()
+    result = fit_mta(traces, labels, ALPHABET, noise=0.02, max_depth=4, error_cost=2.0)
+    assert str(result.mta) == "ab | cdef" and result.train_accuracy == 1.0
+    no_ties = TLNNConfig(tie_fewer_errors=False)
+    result = fit_mta(traces, labels, ALPHABET, noise=0.02, max_depth=4, error_cost=2.0,
+                     config=no_ties)
+    assert str(result.mta) == "ab"
+
+
+def test_noisy_swap_may_lengthen_a_path_when_that_pays():
+    from tljax.learn.fit import _swap
+
+    # Positives 0-4, negatives 5-7. Chosen column 0 (length 3, like "dfe") covers positives
+    # 0-2 and negative 5: 3 errors, cost 3 + 0.5 * 3 = 4.5. Column 1 (length 4, like "dffe")
+    # covers positives 0-3 only: 1 error, cost 3.
+    labels = np.asarray([True] * 5 + [False] * 3)
+    values = np.zeros((8, 2), bool)
+    values[[0, 1, 2, 5], 0] = True
+    values[[0, 1, 2, 3], 1] = True
+    lengths = np.asarray([3, 4])
+    f32 = values.astype(np.float32)
+    chosen = np.asarray([0])
+    longer = _swap(values, f32, labels, chosen, lengths, 0.5, clean=False, any_length=True)
+    np.testing.assert_array_equal(longer, [1])
+    same = _swap(values, f32, labels, chosen, lengths, 0.5, clean=False)
+    np.testing.assert_array_equal(same, [0])

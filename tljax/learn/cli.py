@@ -26,6 +26,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("--max-depth", type=int, default=5, help="longest path (TLNN layers)")
     parser.add_argument("--noise", type=float, default=0.0, help="expected wrong-label rate")
     parser.add_argument("--key", type=int, default=0, help="seed (TLNN)")
+    parser.add_argument(
+        "--error-cost", type=float, default=None,
+        help="with --noise > 0: path letters per wrong label, for both methods (default: "
+        "derived from --noise, tljax.learn.fit.mdl_error_cost)",
+    )
     parser.add_argument("--max-trace-len", type=int, default=DEFAULT_MAX_TRACE_LEN)
     parser.set_defaults(func=run)
     return parser
@@ -68,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         result = fit_mta(
             traces, labels, args.alphabet, max_depth=args.max_depth, method=args.method,
             noise=args.noise, key=args.key, max_trace_len=args.max_trace_len,
+            error_cost=args.error_cost,
         )
     except (ValueError, OSError) as error:
         print(f"tljax learn: error: {error}", file=sys.stderr)

@@ -12,12 +12,21 @@ up to ``max_depth``, whether the prefix is a subsequence of the trace.
   (``TLNNConfig.swap``, on by default): one path at a time is replaced by the prefix node of
   no greater length that lowers the description cost most. Deepening reaches the first depth whose
   training accuracy is ``>= 1 - noise - tolerance``, then looks further: with noise, until
-  ``lookahead`` (2) depths in a row fail to lower ``errors + occam * Σ|s|``; with clean labels,
+  ``lookahead`` (2) depths in a row fail to lower the noisy cost (below); with clean labels,
   until the fit is consistent or ``max_depth`` is reached. The cheapest depth from the first
   one that reached the threshold on is returned (clean: fewest errors, then shortest); if no
   depth reaches it, the most accurate one (the shallowest on ties). ``TLNNConfig(lookahead=0,
   clean_until_consistent=False, consistent_grow=False)`` restores the earlier rule "stop at
   the first depth that reaches the threshold".
+
+  With noisy labels both learners minimise ONE objective, ``Σ|s| + error_cost * errors`` (the
+  TLNN in trace units, ``errors + Σ|s| / error_cost``): prune (by cost), grow, swap (which may
+  then also lengthen a path) and deepening's stop and choice all use it. ``error_cost``
+  defaults to :func:`mdl_error_cost`, ``log((1 - noise) / noise) / log|Σ|`` (2.17 letters per
+  wrong label at 2% noise and 6 letters). On an exact cost tie the TLNN takes the candidate
+  with fewer errors. ``noisy_occam`` is then only the training penalty λ.
+  ``TLNNConfig(shared_cost=False, noisy_cost_prune=False, tie_fewer_errors=False,
+  swap_any_length=False)`` with ``error_cost=2.0`` restores the earlier noisy rules.
 * ``method="ilp"``: the smallest consistent set of paths by total length (tljax.learn.ilp); hard
   constraints when ``noise == 0`` (falling back to the soft form if the labels are contradictory
   or no MTA within ``max_depth`` fits them), soft ones with a cost per misclassified trace
@@ -29,12 +38,13 @@ training form pads its count of ones to a power of two, so fits on different tar
 size reuse one compilation per depth.
 
 Which learner where (paper section 5.1 data, 6 letters, 1024 traces, 40 targets, seed 0;
-numbers in the issue note): both reach ~0.997-0.998 test accuracy on clean labels and with 2%
-noise. Recovery: clean, TLNN 12/40 vs ILP 11/40; noisy, TLNN 8/40 with the swap step (7/40
-without) vs ILP 9/40 (the ILP's soft form breaks cost ties better there). The ILP was faster
-on clean labels (hard set cover, ~0.2 s vs ~0.35 s) and 2x slower on noisy ones (soft form,
-~1.1 s vs ~0.5 s). The ILP's worst case is exponential (HiGHS time limit); the TLNN's cost is
-fixed per shape and grows with |Σ|^max_depth.
+numbers in the issue note; timings on a shared 2-core CPU, noisy): both reach ~0.997-0.998 test
+accuracy on clean labels and with 2% noise. Recovery: clean, TLNN 12/40 vs ILP 11/40; noisy
+(shared MDL objective), TLNN 9/40 vs ILP 9/40, the same nine targets. The ILP is faster on clean
+labels (hard set cover, ~0.2 s vs ~0.4 s) and a little slower on noisy ones (soft form, ~0.7 s
+vs ~0.6 s). The ILP's worst case is exponential: on 1 of 160 development targets it hit the
+60 s HiGHS limit and returned a far worse set than the TLNN's. The TLNN's cost is fixed per
+shape and grows with |Σ|^max_depth.
 """
 
 from __future__ import annotations
@@ -66,6 +76,32 @@ DEFAULT_MAX_TRACE_LEN = 64
 MAX_PREFIX_NODES = 200_000  # |Σ|^1 + ... + |Σ|^depth; beyond this the dense layers do not fit
 SPARSE_DENSITY = 0.05  # below this fraction of ones, train on the ones' coordinates
 INIT_JITTER = 0.01  # scale of the key-dependent jitter on the initial logits (tie-breaking)
+DEFAULT_ERROR_COST = 2.0  # letters per wrong label when none can be derived (ILP soft fallback)
+TIE = 1e-6  # costs closer than this are a tie
+
+
+def mdl_error_cost(noise: float, num_letters: int) -> float:
+    """Cost of one wrong label in path letters, from the stated noise rate (two-part MDL).
+
+    A misclassified trace costs ``log((1 - noise) / noise)`` nats more to transmit than a
+    correctly classified one when labels are wrong at rate ``noise``; one path letter costs
+    ``log(num_letters)`` nats. Their ratio, e.g. 2.17 for ``noise=0.02`` and 6 letters.
+
+    Args:
+        noise: label-noise rate in (0, 0.5).
+        num_letters: alphabet size >= 2.
+
+    Returns:
+        The error cost in path letters.
+
+    Raises:
+        ValueError: ``noise`` not in (0, 0.5) or ``num_letters < 2``.
+    """
+    if not 0.0 < noise < 0.5:
+        raise ValueError(f"noise must be in (0, 0.5) to derive an error cost, got {noise!r}")
+    if num_letters < 2:
+        raise ValueError(f"num_letters must be >= 2 to derive an error cost, got {num_letters}")
+    return float(np.log((1.0 - noise) / noise) / np.log(num_letters))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +148,20 @@ class TLNNConfig:
         swap: after prune and grow, a local search (see ``_swap``): replace one extracted path
             by the prefix node of no greater length that lowers the description cost most
             (noisy: ``errors + occam * Σ|s|``; clean: errors, then ``Σ|s|``), while one does.
+        shared_cost: noisy labels only: the selection steps (prune, grow, swap, deepening's
+            stop and choice) minimise the ILP's soft objective, ``errors + Σ|s| / error_cost``
+            (``error_cost`` as given to :func:`fit_mta`), so both learners rank candidate MTAs
+            alike. ``False``: they use ``noisy_occam`` per letter, the training penalty.
+            ``noisy_occam`` always sets the training penalty λ.
+        noisy_cost_prune: noisy labels only: prune by the selection cost (drop a path whose
+            removal adds fewer errors than its Occam cost), not only when it adds none.
+        tie_fewer_errors: on an exact tie of the noisy selection cost, prefer the candidate
+            with fewer training errors (grow adds such a path, swap makes such a swap, prune
+            keeps such a path, deepening picks such a depth): with labels that are wrong at
+            rate ``noise < 0.5``, a hypothesis agreeing with more of them is the likelier one.
+        swap_any_length: noisy labels only: the swap step may also replace a path by a longer
+            one (the cost charges for the extra letters), e.g. ``dfe`` -> ``dffe``; with clean
+            labels (errors first) it stays at "no longer".
     """
 
     num_steps: int = 200
@@ -129,6 +179,10 @@ class TLNNConfig:
     inner_init_logit: float = DEFAULT_INNER_INIT_LOGIT
     soft_learning_rate: float = 0.05
     swap: bool = True
+    shared_cost: bool = True
+    noisy_cost_prune: bool = True
+    tie_fewer_errors: bool = True
+    swap_any_length: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,7 +221,7 @@ def fit_mta(
     key: int | jax.Array = 0,
     max_trace_len: int = DEFAULT_MAX_TRACE_LEN,
     config: TLNNConfig | None = None,
-    error_cost: float = 2.0,
+    error_cost: float | None = None,
     time_limit_s: float = ilp_lib.DEFAULT_TIME_LIMIT_S,
 ) -> FitResult:
     """Learns the MTA of a constraint from labelled traces.
@@ -188,7 +242,11 @@ def fit_mta(
             result is a deterministic function of the key.
         max_trace_len: longest trace accepted (the model's length).
         config: TLNN hyperparameters; defaults to :class:`TLNNConfig()`.
-        error_cost: ILP soft form: cost of one misclassified trace, in units of path length.
+        error_cost: noisy labels (``noise > 0``): cost of one misclassified trace, in units of
+            path length, in the objective both learners minimise (the ILP's soft form; the
+            TLNN's selection steps when ``config.shared_cost``). ``None``: derived from
+            ``noise`` and the alphabet size by :func:`mdl_error_cost`. Unused when
+            ``noise == 0`` except by the ILP's soft fallback (then ``None`` means the default).
         time_limit_s: ILP: HiGHS time limit.
 
     Returns:
@@ -196,9 +254,10 @@ def fit_mta(
 
     Raises:
         ValueError: unknown ``method``; bad ``alphabet``; ``max_depth``, ``noise`` or
-            ``max_trace_len`` out of range; an empty trace set; a letter outside the alphabet
-            (naming trace and position); a trace longer than ``max_trace_len``; a label that is
-            not a boolean; different numbers of traces and labels.
+            ``max_trace_len`` out of range; ``error_cost <= 0``; an empty trace set; a letter
+            outside the alphabet (naming trace and position); a trace longer than
+            ``max_trace_len``; a label that is not a boolean; different numbers of traces and
+            labels.
     """
     start = time.perf_counter()
     if method not in METHODS:
@@ -217,6 +276,13 @@ def fit_mta(
         raise ValueError(f"noise must be in [0, 0.5), got {noise!r}")
     if not isinstance(max_trace_len, int) or max_trace_len < 1:
         raise ValueError(f"max_trace_len must be an int >= 1, got {max_trace_len!r}")
+    if error_cost is None:
+        error_cost = (
+            mdl_error_cost(noise, num_letters) if noise > 0 and num_letters >= 2
+            else DEFAULT_ERROR_COST
+        )
+    if not isinstance(error_cost, (int, float)) or not error_cost > 0:
+        raise ValueError(f"error_cost must be a number > 0, got {error_cost!r}")
     trace_array = validate_traces(traces, alphabet, max_trace_len)
     label_array = validate_labels(labels, trace_array.shape[0])
     config = TLNNConfig() if config is None else config
@@ -268,6 +334,9 @@ def fit_mta(
     occam = (config.noisy_occam if noise > 0 else config.occam) / num_traces
     depth_keys = jax.random.split(key, max_depth)
     per_trace_occam = config.noisy_occam if noise > 0 else config.occam
+    if noise > 0 and config.shared_cost:
+        per_trace_occam = 1.0 / float(error_cost)  # the ILP's objective, divided by error_cost
+    ties = config.tie_fewer_errors and noise > 0
     tried: list[tuple[float, int, np.ndarray]] = []
     reached = None  # index in ``tried`` of the first depth that reached ``needed``
     best_cost, stale = None, 0
@@ -304,7 +373,11 @@ def fit_mta(
             )
         columns = np.flatnonzero(np.asarray(result.logits) > 0.0)  # w > 0.5
         if config.prune:
-            columns = _prune(host_values, label_array, columns, table.lengths)
+            columns = _prune(
+                host_values, label_array, columns, table.lengths,
+                occam=per_trace_occam if noise > 0 and config.noisy_cost_prune else None,
+                keep_ties=ties,
+            )
         candidates = [columns]
         if config.consistent_grow and config.grow and noise == 0 and columns.size:
             # Trusted labels prove a path that covers a negative wrong: also try without such
@@ -319,7 +392,7 @@ def fit_mta(
                 _grow(
                     host_values[:, :columns_here], label_array, chosen, table.lengths,
                     per_trace_occam, trust_labels=noise == 0,
-                    consistent=config.consistent_grow and noise == 0,
+                    consistent=config.consistent_grow and noise == 0, add_ties=ties,
                 )
                 for chosen in candidates
             ]
@@ -330,6 +403,8 @@ def fit_mta(
                 _swap(
                     host_values[:, :columns_here], values_f[:, :columns_here], label_array,
                     chosen, table.lengths, per_trace_occam, clean=noise == 0,
+                    fewer_errors_on_ties=ties,
+                    any_length=noise > 0 and config.swap_any_length,
                 )
                 for chosen in candidates
             ]
@@ -347,9 +422,10 @@ def fit_mta(
             reached = len(tried) - 1
         if reached is not None:
             cost = _description_cost(
-                accuracy, columns, table.lengths, num_traces, per_trace_occam, clean=noise == 0
+                accuracy, columns, table.lengths, num_traces, per_trace_occam, clean=noise == 0,
+                ties=ties,
             )
-            if best_cost is None or cost < best_cost:
+            if best_cost is None or _less(cost, best_cost):
                 best_cost, stale = cost, 0
             else:
                 stale += 1
@@ -366,7 +442,7 @@ def fit_mta(
             key=lambda item: (
                 _description_cost(
                     item[0], item[2], table.lengths, num_traces, per_trace_occam,
-                    clean=noise == 0,
+                    clean=noise == 0, ties=ties, rounded=True,
                 ),
                 item[1],
             ),
@@ -571,27 +647,53 @@ def _description_cost(
     occam: float,
     *,
     clean: bool,
-) -> float | tuple[float, float]:
+    ties: bool = False,
+    rounded: bool = False,
+) -> float | tuple[float, ...]:
     """What deepening minimises past the threshold: training errors against total path length.
 
-    Noisy labels: ``errors + occam * Σ|s|``, the TLNN's own Occam trade-off in trace units.
-    Clean labels: errors first, then ``Σ|s|`` (a tuple, compared lexicographically), as the
-    exact learner's hard constraints do: with trusted labels a deeper path that fixes even one
-    trace is worth its length.
+    Noisy labels: ``errors + occam * Σ|s|`` in trace units (the ILP's objective divided by its
+    error cost with ``TLNNConfig.shared_cost``); with ``ties``, the tuple ``(cost, errors)``:
+    on equal cost, fewer errors. Clean labels: errors first, then ``Σ|s|`` (a tuple, compared
+    lexicographically), as the exact learner's hard constraints do: with trusted labels a
+    deeper path that fixes even one trace is worth its length. ``rounded``: the noisy cost is
+    rounded to 6 decimals, so float noise cannot break a tie (for ``min`` keys; compare
+    unrounded costs with :func:`_less`).
     """
     errors = round((1.0 - accuracy) * num_traces)
     total = float(lengths[columns].sum()) if columns.size else 0.0
     if clean:
         return (float(errors), total)
-    return errors + occam * total
+    cost = errors + occam * total
+    if rounded:
+        cost = round(cost, 6)
+    return (cost, float(errors)) if ties else cost
+
+
+def _less(a: float | tuple[float, ...], b: float | tuple[float, ...]) -> bool:
+    """``a < b`` for costs (floats or lexicographic tuples); first entries within TIE tie."""
+    if not isinstance(a, tuple):
+        return a < b - TIE
+    if abs(a[0] - b[0]) > TIE:
+        return a[0] < b[0]
+    return a[1:] < b[1:]
 
 
 def _prune(
-    values: np.ndarray, labels: np.ndarray, columns: np.ndarray, lengths: np.ndarray
+    values: np.ndarray,
+    labels: np.ndarray,
+    columns: np.ndarray,
+    lengths: np.ndarray,
+    *,
+    occam: float | None = None,
+    keep_ties: bool = False,
 ) -> np.ndarray:
     """Drops columns, longest first, whose removal does not lower the training accuracy.
 
-    Keeps a per-trace count of chosen columns covering it, so each candidate costs O(N).
+    With ``occam`` (noisy labels), a column is dropped whenever its removal adds fewer errors
+    than ``occam * |s|`` (the selection cost falls); on an exact tie it is dropped unless
+    ``keep_ties`` (fewer errors win ties). Keeps a per-trace count of chosen columns covering
+    it, so each candidate costs O(N).
     """
     order = columns[np.argsort(-lengths[columns], kind="stable")]
     cover = values[:, order].sum(axis=1).astype(np.int64)  # [N]
@@ -599,8 +701,13 @@ def _prune(
     kept = []
     for column in order:
         holds = values[:, column]
-        gain = int(np.sum(sign[holds & (cover == 1)]))
-        if gain >= 0:
+        gain = int(np.sum(sign[holds & (cover == 1)]))  # minus the errors its removal adds
+        if occam is not None:
+            saving = gain + occam * float(lengths[column])  # fall of the cost on removal
+            drop = saving > TIE or (saving > -TIE and not keep_ties)
+        else:
+            drop = gain >= 0
+        if drop:
             cover -= holds
         else:
             kept.append(column)
@@ -616,6 +723,7 @@ def _grow(
     *,
     trust_labels: bool,
     consistent: bool = False,
+    add_ties: bool = False,
     max_rounds: int = 64,
 ) -> np.ndarray:
     """Adds columns greedily while the best one has ``gain > occam * |s|`` (or ``gain > 0``).
@@ -627,7 +735,9 @@ def _grow(
     whose positives are few: their push is shared by the many long subsequences that only those
     traces hold, so no single weight crosses 0.5. Ties go to the shorter, then the lower, column.
     With ``consistent`` (clean labels only), any column with ``gain > 0`` that covers no
-    uncovered negative is added, best score first, even below the Occam threshold.
+    uncovered negative is added, best score first, even below the Occam threshold. With
+    ``add_ties``, a column whose gain exactly equals its Occam cost is added too (it lowers
+    the errors at equal cost).
     """
     kept = list(columns)
     cover = values[:, columns].any(axis=1) if columns.size else np.zeros(labels.shape, bool)
@@ -644,7 +754,8 @@ def _grow(
         if consistent:
             score = np.where(gain > 0, score, -np.inf)
         best = int(np.argmax(score))  # argmax takes the first maximum: the shorter column
-        if score[best] == -np.inf or (score[best] <= 0 and not consistent):
+        threshold = -TIE if add_ties else TIE
+        if score[best] == -np.inf or (score[best] < threshold and not consistent):
             break
         kept.append(best)
         cover |= values[:, best]
@@ -660,6 +771,8 @@ def _swap(
     occam: float,
     *,
     clean: bool,
+    fewer_errors_on_ties: bool = False,
+    any_length: bool = False,
     max_rounds: int = 16,
 ) -> np.ndarray:
     """Local search: swaps one chosen column for another no longer one while that pays.
@@ -670,8 +783,10 @@ def _swap(
     ``#(covered negatives) + #(free positives) - (free_pos - free_neg) · values[:, c]``, one
     float32 matrix-vector product per chosen column. The best swap over all ``(i, c)`` is made if
     it strictly lowers the cost (noisy: ``errors + occam * Σ|s|``; ``clean``: errors first, then
-    ``Σ|s|``); otherwise the search stops. It fixes a thresholded path that is a near miss of
-    the target's (e.g. ``dbce`` for ``bcbe``), which neither prune nor grow can.
+    ``Σ|s|``); otherwise the search stops. With ``fewer_errors_on_ties`` a swap of equal cost
+    and fewer errors is made too (the pair ``(cost, errors)`` falls). It fixes a thresholded
+    path that is a near miss of the target's (e.g. ``dbce`` for ``bcbe``), which neither prune
+    nor grow can.
 
     Args:
         values: bool[N, P] node values (the columns the current depth may use).
@@ -681,6 +796,9 @@ def _swap(
         lengths: int[>= P] path length of each column.
         occam: Occam cost per unit of path length, in traces (noisy labels only).
         clean: compare errors first, then total length.
+        fewer_errors_on_ties: on equal cost, prefer fewer errors.
+        any_length: let ``c`` be longer than ``i`` too (noisy labels, where the cost charges
+            for the length; e.g. ``dfe`` -> ``dffe``).
         max_rounds: most swaps made.
 
     Returns:
@@ -697,6 +815,7 @@ def _swap(
         total = float(lengths[kept].sum())
         errors = int(np.sum((count > 0) != labels))
         best_cost, best_slot, best_column = error_weight * errors + length_weight * total, -1, -1
+        best_errors = float(errors)
         for slot, column in enumerate(kept):
             free = (count - values[:, column]) == 0  # [N] uncovered by the other columns
             base = int(np.sum(~free & negatives) + np.sum(free & positives))
@@ -705,11 +824,21 @@ def _swap(
             cost = error_weight * swapped_errors + length_weight * (
                 total - lengths[column] + lengths
             )
-            cost = np.where(lengths <= lengths[column], cost, np.inf)
+            if not any_length:
+                cost = np.where(lengths <= lengths[column], cost, np.inf)
             cost[kept] = np.inf
             candidate = int(np.argmin(cost))  # first minimum: the shorter, then lower, column
-            if cost[candidate] < best_cost - 1e-6:
+            if fewer_errors_on_ties:
+                near = cost <= cost[candidate] + TIE
+                candidate = int(np.argmin(np.where(near, swapped_errors, np.inf)))
+            better = cost[candidate] < best_cost - TIE
+            if fewer_errors_on_ties and not better:
+                better = (
+                    cost[candidate] <= best_cost + TIE and swapped_errors[candidate] < best_errors
+                )
+            if better:
                 best_cost, best_slot, best_column = float(cost[candidate]), slot, candidate
+                best_errors = float(swapped_errors[candidate])
         if best_slot < 0:
             break
         kept[best_slot] = best_column

@@ -1,0 +1,177 @@
+"""Tests of the Figure 4 experiment's glue: RPNI/SAT converters, majority vote, accuracy code.
+
+Tiny hand-built cases with known answers; the experiment module is loaded from its file
+(``experiments/`` is not a package).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+
+import numpy as np
+import pytest
+
+from tljax.logic import DFA, MTA, equivalent
+
+_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "automaton_learning.py"
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    spec = importlib.util.spec_from_file_location("automaton_learning", _PATH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _all_words(alphabet: str, max_len: int) -> list[str]:
+    words, layer = [""], [""]
+    for _ in range(max_len):
+        layer = [w + a for w in layer for a in alphabet]
+        words += layer
+    return words
+
+
+def test_aalpy_to_dfa_completes_missing_moves_with_a_rejecting_sink(experiment):
+    from aalpy.automata import Dfa, DfaState
+
+    # q0 --a--> q1 (accepting), q1 --b--> q1; every other move is missing (reject).
+    q0, q1 = DfaState("q0"), DfaState("q1", is_accepting=True)
+    q0.transitions["a"] = q1
+    q1.transitions["b"] = q1
+    dfa = experiment.aalpy_to_dfa(Dfa(q0, [q0, q1]))
+    assert dfa.num_states == 3  # two states and the sink
+    for word in _all_words("abc", 4):
+        expected = len(word) >= 1 and word[0] == "a" and set(word[1:]) <= {"b"}
+        assert dfa.accepts(word) == expected, word
+    assert not dfa.accepts("f") and not dfa.accepts("af")
+
+
+def test_aalpy_to_dfa_of_an_eventually_a_automaton_is_equivalent_to_the_mta(experiment):
+    from aalpy.automata import Dfa, DfaState
+
+    # Initial state listed second, so the converter must take it from initial_state.
+    waiting, done = DfaState(0), DfaState(1, is_accepting=True)
+    for letter in experiment.ALPHABET:
+        waiting.transitions[letter] = done if letter == "a" else waiting
+        done.transitions[letter] = done
+    dfa = experiment.aalpy_to_dfa(Dfa(waiting, [done, waiting]))
+    same, witness = equivalent(dfa, MTA.parse("a", experiment.ALPHABET))
+    assert same, witness
+    same, witness = equivalent(dfa, MTA.parse("b", experiment.ALPHABET))
+    assert not same and witness in ("a", "b")
+
+
+def test_run_rpni_output_agrees_with_aalpy_on_every_short_word(experiment):
+    from aalpy.learning_algs import run_RPNI
+
+    traces = ["", "a", "b", "ab", "ba", "bb", "aa", "cab", "ccb", "bca"]
+    labels = np.asarray(["a" in t and "b" in t[t.index("a"):] for t in traces])
+    dfa, seconds = experiment.run_rpni(traces, labels)
+    assert seconds >= 0.0
+    data = [(tuple(t), bool(y)) for t, y in zip(traces, labels, strict=True)]
+    automaton = run_RPNI(data, automaton_type="dfa", algorithm="gsm", print_info=False)
+    for word in _all_words("abc", 4):
+        automaton.reset_to_initial()
+        state, defined = automaton.initial_state, True
+        for letter in word:
+            if letter not in state.transitions:
+                defined = False
+                break
+            state = state.transitions[letter]
+        assert dfa.accepts(word) == (defined and state.is_accepting), word
+    for trace, label in zip(traces, labels, strict=True):  # RPNI is consistent with its sample
+        assert dfa.accepts(trace) == label, trace
+
+
+def test_sat_to_dfa_reads_the_child_output_with_int_names_and_a_nonzero_start(experiment):
+    # dfa2dict-style: state 7 is the start; "accepts traces with an odd number of a's".
+    found = {
+        "start": 7,
+        "states": [
+            [3, True, {letter: (7 if letter == "a" else 3) for letter in experiment.ALPHABET}],
+            [7, False, {letter: (3 if letter == "a" else 7) for letter in experiment.ALPHABET}],
+        ],
+    }
+    dfa = experiment.sat_to_dfa(found)
+    assert isinstance(dfa, DFA) and dfa.num_states == 2
+    for word in _all_words("abf", 4):
+        assert dfa.accepts(word) == (word.count("a") % 2 == 1), word
+
+
+def test_run_sat_learns_a_dfa_consistent_with_its_sample(experiment):
+    traces = ["", "a", "b", "ba", "bb", "ab", "ca", "c"]
+    labels = np.asarray(["a" in t for t in traces])
+    dfa, seconds = experiment.run_sat(traces, labels, timeout_s=60.0)
+    assert dfa is not None and seconds > 0.0
+    for trace, label in zip(traces, labels, strict=True):
+        assert dfa.accepts(trace) == label, trace
+
+
+def test_run_sat_timeout_returns_none(experiment):
+    traces = ["a", "b"]
+    dfa, seconds = experiment.run_sat(traces, np.asarray([True, False]), timeout_s=1e-3)
+    assert dfa is None and seconds >= 1e-3
+
+
+def test_majority_labels_votes_and_drops_ties(experiment):
+    traces = ["ab", "ab", "ab", "b", "b", "c", "", ""]
+    labels = np.asarray([True, True, False, True, False, False, True, True])
+    assert experiment.majority_labels(traces, labels) == {"ab": True, "c": False, "": True}
+
+
+def _instance(target: str, train: list[str], test: list[str], flip: int = 0) -> dict:
+    mta = MTA.parse(target, "abcdef")
+    clean = np.asarray([mta.satisfied_by(t) for t in train])
+    noisy = clean.copy()
+    noisy[:flip] = ~noisy[:flip]
+    return {
+        "target": mta, "train": train, "test": test,
+        "labels": {"clean": clean, "noisy": noisy},
+        "test_labels": np.asarray([mta.satisfied_by(t) for t in test]),
+    }
+
+
+def test_evaluate_accuracy_of_a_known_dfa_and_the_timeout_convention(experiment, monkeypatch):
+    # 3 of 4 test traces and 2 of 3 training traces are negative.
+    instance = _instance("ab", ["ab", "ba", "b"], ["ab", "a", "b", "bbb"])
+    accept_all = DFA(transitions=np.zeros((1, 6), np.int64), accepting=np.asarray([True]),
+                     alphabet="abcdef", initial=0)
+    monkeypatch.setattr(experiment, "run_rpni", lambda traces, labels: (accept_all, 0.25))
+    row = experiment.evaluate(instance, "clean", "rpni", sat_timeout_s=1.0)
+    assert row["test_accuracy"] == pytest.approx(1 / 4)
+    assert row["train_accuracy"] == pytest.approx(1 / 3)
+    assert row["recovered"] is False and row["fit_s"] == 0.25 and not row["timed_out"]
+    exact = DFA(
+        transitions=np.asarray([[1, 0, 0, 0, 0, 0], [1, 2, 1, 1, 1, 1], [2] * 6], np.int64),
+        accepting=np.asarray([False, False, True]), alphabet="abcdef", initial=0,
+    )  # F(a & F(b))
+    monkeypatch.setattr(experiment, "run_rpni", lambda traces, labels: (exact, 0.5))
+    row = experiment.evaluate(instance, "clean", "rpni", sat_timeout_s=1.0)
+    assert row["test_accuracy"] == 1.0 and row["train_accuracy"] == 1.0 and row["recovered"]
+    monkeypatch.setattr(experiment, "run_sat", lambda traces, labels, timeout_s: (None, 2.0))
+    row = experiment.evaluate(instance, "clean", "sat", sat_timeout_s=1.0)
+    assert row["timed_out"] and row["test_accuracy"] == 0.5 and not row["recovered"]
+
+
+def test_evaluate_train_accuracy_is_against_the_noisy_labels(experiment):
+    train = ["ab", "ba", "b", "aab", "bba", "a"] * 40
+    instance = _instance("ab", train, ["ab", "ba"], flip=1)  # one wrong label out of 240
+    row = experiment.evaluate(instance, "noisy", "ilp", sat_timeout_s=1.0, max_depth=2)
+    assert row["recovered"] and row["learned"] == "ab"
+    assert row["test_accuracy"] == 1.0
+    assert row["train_accuracy"] == pytest.approx(239 / 240)
+
+
+def test_summarise_means_medians_and_timeouts(experiment):
+    rows = [
+        {"setting": "noisy", "learner": "sat", "test_accuracy": acc, "recovered": rec,
+         "fit_s": fit, "timed_out": out}
+        for acc, rec, fit, out in [(0.5, False, 60.0, True), (1.0, True, 1.0, False),
+                                   (0.9, False, 3.0, False)]
+    ]
+    (line,) = experiment.summarise(rows)
+    assert line["targets"] == 3 and line["timeouts"] == 1
+    assert line["mean_test_accuracy"] == pytest.approx(0.8)
+    assert line["recovery_rate"] == pytest.approx(1 / 3) and line["median_fit_s"] == 3.0
