@@ -50,7 +50,6 @@ def run_variant(env: str, variant: str, seeds: list[int], iterations: int, minut
     state = jax.jit(jax.vmap(trainer.init))(keys)
     fn = jax.jit(trainer.make_chunk(chunk, seeds=True), donate_argnums=0)
     rows, start = [], time.perf_counter()
-    last_eval = np.full(len(seeds), np.nan)
     while int(state.iteration[0]) < iterations and time.perf_counter() - start < 60 * minutes:
         state, metrics = fn(state, jnp.int32(min(chunk, iterations - int(state.iteration[0]))))
         m = jax.tree.map(np.asarray, metrics)  # [chunk, num_seeds]
@@ -66,8 +65,6 @@ def run_variant(env: str, variant: str, seeds: list[int], iterations: int, minut
                 "eval_success": float(m.eval_success[evals, i][-1]) if evals.any() else np.nan,
                 "eval_level": int(m.eval_level[evals, i][-1]) if evals.any() else -1,
             })  # fmt: skip
-            if evals.any():
-                last_eval[i] = m.eval_success[evals, i][-1]
     wall = round(time.perf_counter() - start, 1)
     levels = tuple(range(1, config.top_level + 1))
     finals = []

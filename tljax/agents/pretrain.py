@@ -496,7 +496,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             successes=state.successes + success.sum(dtype=jnp.int32),
         )
 
-        # 5. DQN updates once the replay holds enough transitions
+        # 5. DQN updates once learning_starts env steps have been taken
         def do_updates(s: TrainState):
             losses = []
             for key_batch in jax.random.split(key_upd, config.updates_per_iteration):
