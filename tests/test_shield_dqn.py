@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tljax.agents.dqn import path_status, reach_target, td_loss
+from tljax.agents.dqn import n_step_target, n_step_window, path_status, reach_target, td_loss
 from tljax.agents.replay import replay_add, replay_init, replay_sample
 
 
@@ -21,6 +21,47 @@ class TargetTest(chex.TestCase):
         # target bootstraps from the next state's best action.
         np.testing.assert_allclose(target(jnp.bool_(False), next_q, 0.9), 0.9 * 0.7, rtol=1e-6)
         np.testing.assert_allclose(target(jnp.bool_(False), next_q, 0.0), 0.0)
+
+
+def test_n_step_target_hand_values():
+    target = jax.jit(n_step_target)
+    next_q = jnp.array([0.2, 0.7, 0.1, 0.4], jnp.float32)
+    # Completed on the 3rd of 4 steps: two zero-reward steps discount the reward 1 twice.
+    np.testing.assert_allclose(target(jnp.int8(3), jnp.int8(4), next_q, 0.9), 0.81, rtol=1e-6)
+    # Not completed within 4 steps: bootstrap discounted 4 times.
+    np.testing.assert_allclose(
+        target(jnp.int8(0), jnp.int8(4), next_q, 0.9), 0.9**4 * 0.7, rtol=1e-6
+    )
+    # One step is the one-step target, completed or not.
+    for completed in (True, False):
+        np.testing.assert_allclose(
+            target(jnp.int8(completed), jnp.int8(1), next_q, 0.9),
+            reach_target(jnp.bool_(completed), next_q, 0.9),
+        )
+
+
+def test_n_step_window_hand_values():
+    # Two paths of lengths 2 and 1 (and a padding row); an episode of 5 steps.
+    # Path 0 reaches its length at row 4 (during step 3), path 1 at row 2 (during step 1).
+    history = jnp.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 0], [2, 1, 0], [2, 1, 0], [7, 7, 7]], jnp.int8
+    )  # the last row is stale (past the episode's end) and must be ignored
+    lengths = jnp.array([2, 1, 0], jnp.int32)
+    window = jax.jit(n_step_window, static_argnums=4)
+    cases = {  # start -> (stop, reach_steps) with n = 3 and end = 5
+        0: (3, [0, 2, 0]),  # path 1 on the 2nd step; path 0 not within 3 steps
+        1: (4, [3, 1, 0]),
+        2: (5, [2, 0, 0]),  # path 1 was already finished before step 2
+        3: (5, [1, 0, 0]),
+        4: (5, [0, 0, 0]),  # a 1-step tail: nothing left to complete
+    }
+    for start, (stop, reach) in cases.items():
+        got_stop, got_reach = window(history, lengths, jnp.int32(start), jnp.int32(5), 3)
+        assert int(got_stop) == stop, start
+        np.testing.assert_array_equal(got_reach, reach, err_msg=f"start {start}")
+    # n = 1 is the one-step view: stop = start + 1, reach = completed by that step.
+    _, reach = window(history, lengths, jnp.int32(3), jnp.int32(5), 1)
+    np.testing.assert_array_equal(reach, [1, 0, 0])
 
 
 def test_path_status_hand_values():

@@ -1,5 +1,7 @@
 """Slow shield checks on the real envs (``pytest -m slow``): Letter learns level 1, Maze runs."""
 
+import os
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -64,3 +66,7 @@ def test_runner_resume_matches_uninterrupted(tmp_path):
     assert [int(r["iteration"]) for r in rows] == [100, 150, 250, 300]
     with pytest.raises(ValueError, match="batch_size"):
         pretrain(config.replace(batch_size=16), str(tmp_path / "b"), resume=True, progress=False)
+    before = sorted(os.listdir(tmp_path / "b" / "checkpoints"))
+    with pytest.raises(ValueError, match="already holds a run's checkpoints"):
+        pretrain(config, str(tmp_path / "b"), progress=False)  # a fresh run: refused
+    assert sorted(os.listdir(tmp_path / "b" / "checkpoints")) == before

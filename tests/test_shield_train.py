@@ -2,6 +2,7 @@
 no retrace, checkpoints and the evaluate-shield command."""
 
 import json
+import os
 
 import chex
 import jax
@@ -156,6 +157,14 @@ def test_evaluate_shield_cli(trained, tmp_path, capsys):
     first = metrics.eval_success[metrics.eval_success >= 0][0]
     assert result["success_rate"] > first + 0.1, (result, first)
     assert main(["evaluate-shield", "--checkpoint", str(tmp_path / "none")]) == 2
+    # A fresh pretrain into that run's dir is refused before anything is written.
+    config_file = tmp_path / "tiny.json"
+    config_file.write_text(json.dumps(TINY.to_dict()))
+    before = sorted(os.listdir(out / "checkpoints"))
+    capsys.readouterr()
+    assert main(["pretrain", "--config", str(config_file), "--out", str(out)]) == 2
+    assert "already holds a run's checkpoints" in capsys.readouterr().err
+    assert sorted(os.listdir(out / "checkpoints")) == before
 
 
 def test_config_validation():
@@ -163,6 +172,10 @@ def test_config_validation():
         TINY.replace(num_envs=0)
     with pytest.raises(ValueError, match="loss"):
         TINY.replace(loss="l1")
+    with pytest.raises(ValueError, match="n_step"):
+        TINY.replace(n_step=0)
+    with pytest.raises(ValueError, match="'n_step' .* exceeds max_episode_steps"):
+        TINY.replace(n_step=TINY.max_episode_steps + 1)
     with pytest.raises(ValueError, match="unknown config field"):
         PretrainConfig.from_dict({"num_env": 3})
     with pytest.raises(ValueError, match="ablation"):

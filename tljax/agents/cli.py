@@ -77,10 +77,14 @@ def run_pretrain(args: argparse.Namespace) -> int:
     out = args.out or os.path.join("runs", f"{config.env.split('-')[0].lower()}-shield")
     if args.ablation != "none" and args.out is None:
         out = f"{out}-{args.ablation}"
-    results = pretrain(
-        config, out, resume=args.resume, progress=not args.no_progress,
-        final_episodes=args.final_episodes,
-    )  # fmt: skip
+    try:
+        results = pretrain(
+            config, out, resume=args.resume, progress=not args.no_progress,
+            final_episodes=args.final_episodes,
+        )  # fmt: skip
+    except ValueError as error:
+        print(f"pretrain: {error}", file=sys.stderr)
+        return 2
     print(json.dumps(results))
     print("held-out success per level (fresh layouts, fresh random tasks):")
     single = results["success_per_level_single_path"]

@@ -47,6 +47,10 @@ class PretrainConfig:
     learning_rate: float = 5e-4
     max_grad_norm: float = 10.0
     gamma: float = 0.95
+    n_step: int = 1  # n-step returns (tljax.agents.dqn); 1 = one-step Q-learning
+    # n_step > 1: target max(one-step target, n-step return), a lower bound on Q* in these
+    # deterministic envs (He et al. 2017, "optimality tightening"); False: the n-step return.
+    n_step_bound: bool = True
     target_tau: float = 0.01  # Polyak step of the target network per update
     loss: str = "bce"
     huber_delta: float = 1.0
@@ -75,7 +79,7 @@ class PretrainConfig:
     def __post_init__(self):
         positive = (
             "num_envs", "max_episode_steps", "max_paths", "max_depth", "buffer_capacity",
-            "batch_size", "updates_per_iteration", "eval_every", "eval_episodes",
+            "batch_size", "updates_per_iteration", "n_step", "eval_every", "eval_episodes",
             "chunk_iterations", "top_level", "features", "obs_features", "hidden", "gnn_rounds",
         )  # fmt: skip
         for name in positive:
@@ -104,7 +108,14 @@ class PretrainConfig:
             raise ValueError(f"config field 'task_planes' must be >= 0, got {self.task_planes}")
         if self.her_episodes_per_iteration > self.num_envs:
             raise ValueError("config field 'her_episodes_per_iteration' must be <= num_envs")
-        inserts = self.num_envs + self.her_episodes_per_iteration * self.max_episode_steps
+        if self.n_step > self.max_episode_steps:
+            raise ValueError(
+                f"config field 'n_step' ({self.n_step}) exceeds max_episode_steps "
+                f"({self.max_episode_steps})"
+            )
+        inserts = (
+            self.num_envs * self.n_step + self.her_episodes_per_iteration * self.max_episode_steps
+        )
         if inserts > self.buffer_capacity:
             raise ValueError(
                 f"config field 'buffer_capacity' ({self.buffer_capacity}) is smaller than one "

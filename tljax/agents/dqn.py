@@ -5,6 +5,11 @@ completes it, and only that completion is a termination. A time-limit truncation
 ending because *another* path of the task was completed, is not a termination for this path, so
 its target bootstraps from the next state's value (the next observation is the pre-reset final
 one). Targets are in [0, 1] like the sigmoid Q-values.
+
+n-step returns (``PretrainConfig.n_step``): a stored transition spans ``k <= n`` steps of one
+episode (fewer only where the episode ended first). A path completed at its ``m``-th step has
+target ``gamma^(m - 1)``; any other live path bootstraps ``gamma^k max_a' Q(s_{t+k}, a')``. The
+steps between are the behaviour policy's (no off-policy correction), as in Rainbow's n-step DQN.
 """
 
 from __future__ import annotations
@@ -36,8 +41,57 @@ def reach_target(
         ``float32[]`` target.
     """
     chex.assert_rank([completed, next_q], [0, 1])
-    done = completed.astype(jnp.float32)
-    return done + gamma * (1.0 - done) * jnp.max(next_q).astype(jnp.float32)
+    return n_step_target(completed.astype(jnp.int32), jnp.int32(1), next_q, gamma)
+
+
+def n_step_target(
+    reach_steps: jax.Array, steps: jax.Array, next_q: jax.Array, gamma: float | jax.Array
+) -> jax.Array:
+    """One path's n-step target: ``gamma^(m - 1)`` if the path was completed on the transition's
+    ``m``-th step, else ``gamma^steps * max_a' Q(s_{t+steps}, a')``.
+
+    Args:
+        reach_steps: ``int[]``, ``m`` in ``1..steps``, or 0 when the path was not completed.
+        steps: ``int[]``, number of env steps the transition spans (>= 1).
+        next_q: ``float[num_actions]``, target-network Q of the path's suffix at ``s_{t+steps}``.
+        gamma: discount.
+
+    Returns:
+        ``float32[]`` target (``steps = 1`` gives :func:`reach_target`).
+    """
+    chex.assert_rank([reach_steps, steps, next_q], [0, 0, 1])
+    gamma = jnp.asarray(gamma, jnp.float32)
+    reached = reach_steps > 0
+    reward = gamma ** (jnp.maximum(reach_steps, 1) - 1).astype(jnp.float32)
+    bootstrap = gamma ** steps.astype(jnp.float32) * jnp.max(next_q).astype(jnp.float32)
+    return jnp.where(reached, reward, bootstrap)
+
+
+def n_step_window(
+    pointer_history: jax.Array, lengths: jax.Array, start: jax.Array, end: jax.Array, n: int
+) -> tuple[jax.Array, jax.Array]:
+    """Where the n-step transition that begins at step ``start`` of an episode stops.
+
+    Args:
+        pointer_history: ``int[T + 1, P]``; row ``s`` holds the task's pointers before step ``s``
+            (rows after ``end`` are ignored).
+        lengths: ``int[P]`` path lengths (0 for padding rows).
+        start: ``int32[]`` first step of the transition, ``< end``.
+        end: ``int32[]`` number of steps the episode has (or has so far).
+        n: static maximum number of steps.
+
+    Returns:
+        ``(stop, reach_steps)``: ``stop = min(start + n, end)``, the row of the bootstrap
+        observation and pointers; ``reach_steps`` ``int8[P]``, ``m`` in ``1..stop - start`` when
+        the path first reached its length at row ``start + m``, else 0.
+    """
+    chex.assert_rank([pointer_history, lengths, start, end], [2, 1, 0, 0])
+    stop = jnp.minimum(start + n, end)
+    rows = jnp.arange(pointer_history.shape[0], dtype=jnp.int32)[:, None]
+    finished = pointer_history.astype(jnp.int32) >= lengths.astype(jnp.int32)[None]
+    first = jnp.min(jnp.where(finished, rows, pointer_history.shape[0]), axis=0)  # [P]
+    reached = (first > start) & (first <= stop)
+    return stop, jnp.where(reached, first - start, 0).astype(jnp.int8)
 
 
 def td_loss(

@@ -4,7 +4,9 @@
 
 1. act in all ``num_envs`` envs, epsilon-greedy on the task value ``max_paths Q_s``;
 2. step the envs, progress each task on the entered letter; an episode ends on success (a
-   termination) or at ``max_episode_steps`` (a truncation); store every transition;
+   termination) or at ``max_episode_steps`` (a truncation); store every transition as an
+   ``n_step`` transition once its ``n_step`` steps are known (the last steps of an episode are
+   stored shorter, when it ends);
 3. relabel up to ``her_episodes_per_iteration`` of the episodes that just ended unsuccessfully
    (:mod:`tljax.agents.her`) and store their valid prefix;
 4. reset finished envs with a fresh layout and a task of the current level;
@@ -35,10 +37,10 @@ from flax import struct
 
 from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import held_out, sample_test_task, sample_training_task
-from tljax.agents.dqn import path_status, reach_target, td_loss
+from tljax.agents.dqn import n_step_target, n_step_window, path_status, td_loss
 from tljax.agents.her import relabel_episode
 from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
-from tljax.logic import TaskState, progress, remaining_suffixes, satisfied
+from tljax.logic import TaskState, path_lengths, progress, remaining_suffixes, satisfied
 from tljax.networks.shield import ShieldQNetwork, task_value
 
 
@@ -81,15 +83,23 @@ def training_env_params(env, params, pool_size: int, seed: int):
 
 
 class Transition(struct.PyTreeNode):
-    """One stored transition of a task-conditioned episode.
+    """One stored transition of a task-conditioned episode: step ``t`` and, for n-step returns,
+    the ``steps`` steps from ``t``.
 
     Attributes:
-        obs: ``[H, W, C]`` observation before the step.
-        action: ``int32[]``.
-        next_obs: ``[H, W, C]`` observation after the step (pre-reset at an episode's end).
+        obs: ``[H, W, C]`` observation before step ``t``.
+        action: ``int32[]`` action at step ``t``.
+        next_obs: ``[H, W, C]`` observation after step ``t`` (pre-reset at an episode's end).
         paths: ``int8[max_paths, max_depth]`` the task's paths.
-        pointers: ``int8[max_paths]`` task progress before the step.
-        next_pointers: ``int8[max_paths]`` task progress after the step.
+        pointers: ``int8[max_paths]`` task progress before step ``t``.
+        next_pointers: ``int8[max_paths]`` task progress after step ``t``.
+        steps: ``int8[]`` steps spanned, ``1..n_step`` (fewer than ``n_step`` only where the
+            episode ended first).
+        reach_steps: ``int8[max_paths]`` ``m`` when the path was completed on the ``m``-th
+            step, else 0 (:func:`tljax.agents.dqn.n_step_window`).
+        far_obs: ``[H, W, C]`` observation after ``steps`` steps; None when ``n_step == 1``.
+        far_pointers: ``int8[max_paths]`` task progress after ``steps`` steps; None when
+            ``n_step == 1``.
     """
 
     obs: jax.Array
@@ -98,6 +108,10 @@ class Transition(struct.PyTreeNode):
     paths: jax.Array
     pointers: jax.Array
     next_pointers: jax.Array
+    steps: jax.Array
+    reach_steps: jax.Array
+    far_obs: jax.Array | None = None
+    far_pointers: jax.Array | None = None
 
 
 class EnvSlots(struct.PyTreeNode):
@@ -112,6 +126,8 @@ class EnvSlots(struct.PyTreeNode):
             the observation after step ``t``).
         ep_actions: ``int32[N, T]``.
         ep_letters: ``int8[N, T]`` letter entered at each step, -1 for none.
+        ep_pointers: ``int8[N, T + 1, P]`` task pointers before each step (``ep_pointers[t + 1]``
+            after step ``t``).
     """
 
     env_state: Any
@@ -121,6 +137,7 @@ class EnvSlots(struct.PyTreeNode):
     ep_obs: jax.Array
     ep_actions: jax.Array
     ep_letters: jax.Array
+    ep_pointers: jax.Array
 
 
 class TrainState(struct.PyTreeNode):
@@ -240,6 +257,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
     num_letters = int(env.num_letters)
     num_actions = int(env.num_actions)
     n_envs, horizon = config.num_envs, config.max_episode_steps
+    multi_step_returns = config.n_step > 1
     net = ShieldQNetwork(
         num_actions=num_actions,
         num_letters=num_letters,
@@ -258,6 +276,8 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
     v_progress = jax.vmap(progress)
     v_satisfied = jax.vmap(satisfied)
     v_suffixes = jax.vmap(remaining_suffixes)
+    take_rows = jax.vmap(lambda x, i: x[i])  # x [B, T, ...], i [B, ...] -> x[b, i[b]]
+    windows = jax.vmap(n_step_window, in_axes=(None, None, 0, None, None))  # many starts
 
     def sample_level_task(key: jax.Array, level: jax.Array) -> TaskState:
         return sample_training_task(
@@ -301,6 +321,10 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             paths=task.paths[0],
             pointers=task.pointers[0],
             next_pointers=task.pointers[0],
+            steps=jnp.ones((), jnp.int8),
+            reach_steps=jnp.zeros_like(task.pointers[0]),
+            far_obs=obs[0] if multi_step_returns else None,
+            far_pointers=task.pointers[0] if multi_step_returns else None,
         )
         ep_obs = jnp.zeros((n_envs, horizon + 1, *obs.shape[1:]), obs.dtype)
         envs = EnvSlots(
@@ -311,6 +335,9 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             ep_obs=ep_obs.at[:, 0].set(obs),
             ep_actions=jnp.zeros((n_envs, horizon), jnp.int32),
             ep_letters=jnp.full((n_envs, horizon), -1, jnp.int8),
+            ep_pointers=jnp.zeros((n_envs, horizon + 1, config.max_paths), jnp.int8)
+            .at[:, 0]
+            .set(task.pointers),
         )
         return TrainState(
             params=params,
@@ -329,21 +356,32 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
 
     def loss_fn(params, target_params, batch: Transition) -> jax.Array:
         task = TaskState(paths=batch.paths, pointers=batch.pointers)
-        next_task = TaskState(paths=batch.paths, pointers=batch.next_pointers)
-        suffixes, next_suffixes = v_suffixes(task), v_suffixes(next_task)
+        suffixes = v_suffixes(task)
         q = net.apply(params, batch.obs, suffixes)  # [B, P, A]
         q_taken = jnp.take_along_axis(q, batch.action[:, None, None], axis=-1)[..., 0]  # [B, P]
-        next_q_target = net.apply(target_params, batch.next_obs, next_suffixes)  # [B, P, A]
-        if config.double_dqn:
-            next_q_online = net.apply(params, batch.next_obs, next_suffixes)
-            best = jnp.argmax(next_q_online, axis=-1)
-            next_q = jnp.take_along_axis(next_q_target, best[..., None], axis=-1)
-        else:
-            next_q = next_q_target
-        alive, completed = jax.vmap(path_status)(batch.paths, batch.pointers, batch.next_pointers)
-        targets = jax.vmap(jax.vmap(reach_target, in_axes=(0, 0, None)), in_axes=(0, 0, None))(
-            completed, next_q, config.gamma
+
+        def bootstrap_q(obs, pointers):  # [B, P, A] target net (double DQN: online argmax)
+            next_suffixes = v_suffixes(TaskState(paths=batch.paths, pointers=pointers))
+            next_q = net.apply(target_params, obs, next_suffixes)
+            if not config.double_dqn:
+                return next_q
+            best = jnp.argmax(net.apply(params, obs, next_suffixes), axis=-1)
+            return jnp.take_along_axis(next_q, best[..., None], axis=-1)
+
+        # targets_of(reach_steps [B, P], steps [B], next_q [B, P, A]) -> [B, P]
+        targets_of = jax.vmap(
+            jax.vmap(n_step_target, in_axes=(0, None, 0, None)), in_axes=(0, 0, 0, None)
         )
+        targets = None
+        if not multi_step_returns or config.n_step_bound:
+            completed_now = (batch.reach_steps == 1).astype(jnp.int8)
+            next_q = bootstrap_q(batch.next_obs, batch.next_pointers)
+            targets = targets_of(completed_now, jnp.ones_like(batch.steps), next_q, config.gamma)
+        if multi_step_returns:
+            far_q = bootstrap_q(batch.far_obs, batch.far_pointers)
+            far = targets_of(batch.reach_steps, batch.steps, far_q, config.gamma)
+            targets = far if targets is None else jnp.maximum(targets, far)
+        alive, _ = jax.vmap(path_status)(batch.paths, batch.pointers, batch.next_pointers)
         losses = td_loss(q_taken, targets, config.loss, config.huber_delta)
         weight = alive.astype(jnp.float32)
         return (losses * weight).sum() / jnp.maximum(weight.sum(), 1.0)
@@ -406,6 +444,13 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             length[picked],
         )
         ep_obs = envs.ep_obs[picked]  # [k, T + 1, ...]
+        starts = jnp.arange(horizon, dtype=jnp.int32)
+        ends = rel.keep.sum(axis=1, dtype=jnp.int32)  # [k] steps of the relabelled episodes
+        lengths = path_lengths(TaskState(paths=rel.paths, pointers=rel.pointers[:, 0]))  # [k, P]
+        stop, reach = jax.vmap(windows, in_axes=(0, 0, None, 0, None))(
+            rel.pointers, lengths, starts, ends, config.n_step
+        )  # [k, T] each
+        stop = jnp.maximum(stop, starts + 1)  # rows past the end are dropped below
         batch = Transition(
             obs=ep_obs[:, :-1],
             action=envs.ep_actions[picked],
@@ -413,12 +458,48 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             paths=jnp.broadcast_to(rel.paths[:, None], (k, horizon, *rel.paths.shape[1:])),
             pointers=rel.pointers[:, :-1],
             next_pointers=rel.pointers[:, 1:],
+            steps=(stop - starts).astype(jnp.int8),
+            reach_steps=reach,
+            far_obs=take_rows(ep_obs, stop) if multi_step_returns else None,
+            far_pointers=take_rows(rel.pointers, stop) if multi_step_returns else None,
         )
         valid = rel.keep & picked_ok[:, None]
         if config.holdout:  # a relabelled path must not leak a held-out test path into training
             new_paths = jnp.take_along_axis(rel.paths, rel.replaced[:, None, None], axis=1)[:, 0]
             valid = valid & ~held_out(new_paths, num_letters)[:, None]
         flat = jax.tree.map(lambda x: x.reshape(k * horizon, *x.shape[2:]), batch)
+        return replay_add(replay, flat, valid.reshape(-1))
+
+    def store_ready(replay: ReplayState, envs: EnvSlots, next_obs: jax.Array, done: jax.Array,
+                    t_next: jax.Array) -> ReplayState:
+        """Stores, per env, the transition that began ``n_step`` steps ago and, where the
+        episode just ended, its last ``n_step - 1`` (shorter) ones; ``[N, n_step]`` masked rows."""
+        n = config.n_step
+        lag = jnp.arange(n, dtype=jnp.int32)
+        starts = t_next[:, None] - n + lag[None]  # [N, n]; all of them stop at t_next
+        valid = (starts >= 0) & ((lag == 0)[None] | done[:, None])
+        starts = jnp.maximum(starts, 0)
+        lengths = path_lengths(envs.task)  # [N, P]
+        _, reach = jax.vmap(windows, in_axes=(0, 0, 0, 0, None))(
+            envs.ep_pointers, lengths, starts, t_next, n
+        )
+
+        def lagged(x):  # the same value for every lag
+            return jnp.broadcast_to(x[:, None], (n_envs, n, *x.shape[1:]))
+
+        batch = Transition(
+            obs=take_rows(envs.ep_obs, starts),
+            action=take_rows(envs.ep_actions, starts),
+            next_obs=take_rows(envs.ep_obs, starts + 1),
+            paths=lagged(envs.task.paths),
+            pointers=take_rows(envs.ep_pointers, starts),
+            next_pointers=take_rows(envs.ep_pointers, starts + 1),
+            steps=(t_next[:, None] - starts).astype(jnp.int8),
+            reach_steps=reach,
+            far_obs=lagged(next_obs) if multi_step_returns else None,
+            far_pointers=lagged(envs.task.pointers) if multi_step_returns else None,
+        )
+        flat = jax.tree.map(lambda x: x.reshape(n_envs * n, *x.shape[2:]), batch)
         return replay_add(replay, flat, valid.reshape(-1))
 
     def step_at(state: TrainState, iteration: jax.Array) -> tuple[TrainState, Metrics]:
@@ -444,26 +525,16 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         success = v_satisfied(next_task)
         t_next = envs.t + 1
         done = success | (t_next >= horizon) | env_truncated.astype(bool)
-        replay = replay_add(
-            state.replay,
-            Transition(
-                obs=envs.obs,
-                action=action,
-                next_obs=next_obs,
-                paths=envs.task.paths,
-                pointers=envs.task.pointers,
-                next_pointers=next_task.pointers,
-            ),
-            jnp.ones((n_envs,), bool),
-        )
         rows = jnp.arange(n_envs)
         t_slot = jnp.minimum(envs.t, horizon - 1)
         envs = envs.replace(
             ep_obs=envs.ep_obs.at[rows, t_slot + 1].set(next_obs),
             ep_actions=envs.ep_actions.at[rows, t_slot].set(action),
             ep_letters=envs.ep_letters.at[rows, t_slot].set(letter.astype(jnp.int8)),
+            ep_pointers=envs.ep_pointers.at[rows, t_slot + 1].set(next_task.pointers),
             task=next_task,
         )
+        replay = store_ready(state.replay, envs, next_obs, done, t_next)
 
         # 3. HER on episodes that just ended unsuccessfully
         if config.her:
@@ -488,6 +559,9 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             t=jnp.where(done, 0, t_next).astype(jnp.int32),
             ep_obs=envs.ep_obs.at[:, 0].set(pick(obs, envs.ep_obs[:, 0])),
             ep_letters=jnp.where(done[:, None], jnp.int8(-1), envs.ep_letters),
+            ep_pointers=envs.ep_pointers.at[:, 0].set(
+                pick(reset_task.pointers, envs.ep_pointers[:, 0])
+            ),
         )
         state = state.replace(
             replay=replay,

@@ -112,14 +112,21 @@ def pretrain(
         The results dict also written to ``results.json``.
 
     Raises:
-        ValueError: ``resume`` with a checkpoint whose config differs from ``config``.
+        ValueError: ``resume`` with a checkpoint whose config differs from ``config``; or a
+            fresh run (no ``resume``) into an ``out_dir`` that already holds checkpoints (they
+            would be overwritten), raised before anything is written.
     """
     from tqdm import tqdm
 
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    if not resume and os.path.isdir(ckpt_dir) and checkpoint.latest_step(ckpt_dir) is not None:
+        raise ValueError(
+            f"{out_dir} already holds a run's checkpoints: pass --resume to continue it, or "
+            "choose another --out"
+        )
     os.makedirs(out_dir, exist_ok=True)
     trainer = make_train(config)
     key = jax.random.key(config.seed)
-    ckpt_dir = os.path.join(out_dir, "checkpoints")
     if resume and checkpoint.latest_step(ckpt_dir) is not None:
         _, meta = checkpoint.restore_params(ckpt_dir)
         saved = meta.get("config", {})
