@@ -2,9 +2,9 @@
 
 Prints JSON lines (one dict per line): compile time apart from run time
 (``fn.lower(...).compile()``) and the median of ``--repeats`` timed chunks, for the default
-config and for peers timed in the same process, interleaved: without HER, and acting only (no
-updates). Each row has ``ratio_to_default`` (env-step throughput ratio). Figures on a shared
-2-core CPU move by +-30% between runs; compare rows of one run only.
+config and for peers timed in the same process, interleaved: without HER, acting only (no
+updates), and with 4-step returns. Each row has ``ratio_to_default`` (env-step throughput
+ratio). Figures on a shared 2-core CPU move by +-30% between runs; compare rows of one run only.
 
 ``--conv`` instead times one gradient step of the observation CNN's two layers (batch 128 on the
 env's observation) with ``flax.linen.Conv`` and with ``tljax.networks.PatchConv``, inside a
@@ -42,6 +42,7 @@ def main() -> None:
     variants = {
         "default": base,
         "no_her": base.replace(her=False),
+        "n_step_4": base.replace(n_step=4),  # one more target forward pass per update
         "acting_only": base.replace(learning_starts=10**9),  # updates never start
     }
     compiled, states = {}, {}
