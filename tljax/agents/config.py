@@ -170,8 +170,11 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
     """The embedded default config for an env name (Letter or Maze)."""
     if env.startswith("Maze"):
         # task_planes: early fusion doubled level-1 success per env step on the Maze (0.36 vs 0.17
-        # at 64k steps, 0.53 vs 0.30 at 350k; late fusion plateaued near 0.35).
+        # at 64k steps, 0.53 vs 0.30 at 350k; late fusion plateaued near 0.35). n_step=4 (with
+        # the one-step lower bound): level 1 passed at 2.51M env steps vs 3.06M with n_step=1
+        # (one seed each), 5% fewer env steps/s; plain 4- or 8-step returns were worse early on.
         return PretrainConfig(
-            env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4
-        )
+            env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
+            n_step=4,
+        )  # fmt: skip
     return PretrainConfig(env=env)
