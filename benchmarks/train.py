@@ -3,8 +3,10 @@
 Prints JSON lines (one dict per line): compile time apart from run time
 (``fn.lower(...).compile()``) and the median of ``--repeats`` timed chunks, for the default
 config and for peers timed in the same process, interleaved: without HER, acting only (no
-updates), and with 4-step returns. Each row has ``ratio_to_default`` (env-step throughput
-ratio). Figures on a shared 2-core CPU move by +-30% between runs; compare rows of one run only.
+updates), with the other n-step setting (4 if the default is one-step, else 1) and with the
+other conv strides ((1, 2) if the default is (2, 2), else (2, 2)). Each row has
+``ratio_to_default`` (env-step throughput ratio). Figures on a shared 2-core CPU move by +-30%
+between runs; compare rows of one run only.
 
 ``--conv`` instead times one gradient step of the observation CNN's two layers (batch 128 on the
 env's observation) with ``flax.linen.Conv`` and with ``tljax.networks.PatchConv``, inside a
@@ -39,10 +41,13 @@ def main() -> None:
         conv_rows(args.env, args.repeats)
         return
     base = default_config(args.env).replace(chunk_iterations=args.chunk)
+    n_step = 4 if base.n_step == 1 else 1  # n_step > 1: one more target forward pass
+    strides = (1, 2) if base.conv_strides == (2, 2) else (2, 2)
     variants = {
         "default": base,
         "no_her": base.replace(her=False),
-        "n_step_4": base.replace(n_step=4),  # one more target forward pass per update
+        f"n_step_{n_step}": base.replace(n_step=n_step),
+        f"conv_strides_{strides[0]}_{strides[1]}": base.replace(conv_strides=strides),
         "acting_only": base.replace(learning_starts=10**9),  # updates never start
     }
     compiled, states = {}, {}

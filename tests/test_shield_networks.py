@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tljax.networks import (
+    ObservationCNN,
     PatchConv,
     PathGCN,
     PathGNN,
@@ -105,3 +106,14 @@ def test_task_planes_make_the_cnn_see_each_path():
     q, q_other = net.apply(params, obs, SUFFIXES), net.apply(params, obs, other)
     np.testing.assert_allclose(q[:, 0], q_other[:, 0], rtol=1e-6)
     assert not np.allclose(q[:, 1], q_other[:, 1])
+
+
+@pytest.mark.parametrize("strides, cells", [((2, 2), 3 * 3), ((1, 2), 6 * 6)])
+def test_observation_cnn_strides(strides, cells):
+    obs = jnp.zeros((2, 11, 11, 5), jnp.uint8)
+    cnn = ObservationCNN(features=8, channels=(4, 6), strides=strides)
+    params = cnn.init(jax.random.key(0), obs)
+    chex.assert_shape(params["params"]["Dense_0"]["kernel"], (cells * 6, 8))
+    chex.assert_shape(cnn.apply(params, obs), (2, 8))
+    with pytest.raises(ValueError, match="strides"):
+        ObservationCNN(strides=(1, 2, 2)).init(jax.random.key(0), obs)

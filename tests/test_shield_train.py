@@ -182,3 +182,16 @@ def test_config_validation():
         with_ablation(TINY, "nogate")
     assert with_ablation(TINY, "noher").her is False
     assert with_ablation(TINY, "lstm").path_encoder == "lstm"
+    for bad in [(1,), (0, 2), (1.5, 2), (True, 2), "12"]:
+        with pytest.raises(ValueError, match="conv_strides"):
+            TINY.replace(conv_strides=bad)
+
+
+def test_conv_strides_round_trip_through_json(tmp_path):
+    config = TINY.replace(conv_strides=[1, 2])  # JSON hands a list
+    assert config.conv_strides == (1, 2)
+    hash(config)  # configs are cache keys
+    assert config.to_dict()["conv_strides"] == [1, 2]
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(config.to_dict()))
+    assert PretrainConfig.from_json(str(path)) == config

@@ -68,6 +68,7 @@ class PretrainConfig:
     hidden: int = 128
     gnn_rounds: int = 2
     task_planes: int = 0  # > 0: early fusion, see tljax.networks.ShieldQNetwork
+    conv_strides: tuple[int, ...] = (2, 2)  # of the CNN's two 3x3 conv layers
     # Evaluation inside jit.
     eval_every: int = 500  # iterations
     eval_episodes: int = 128
@@ -77,6 +78,16 @@ class PretrainConfig:
     minutes: float | None = 27.0  # + compile and final evaluation: about 30 min in all
 
     def __post_init__(self):
+        strides = self.conv_strides
+        if (
+            not isinstance(strides, (tuple, list))
+            or len(strides) != 2
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in strides)
+        ):
+            raise ValueError(
+                f"config field 'conv_strides' must be two positive ints, got {strides!r}"
+            )
+        object.__setattr__(self, "conv_strides", tuple(strides))  # JSON gives a list
         positive = (
             "num_envs", "max_episode_steps", "max_paths", "max_depth", "buffer_capacity",
             "batch_size", "updates_per_iteration", "n_step", "eval_every", "eval_episodes",
@@ -143,8 +154,9 @@ class PretrainConfig:
         return cls.from_dict(values)
 
     def to_dict(self) -> dict[str, Any]:
-        """Field values as a JSON-ready dict."""
-        return dataclasses.asdict(self)
+        """Field values as a JSON-ready dict (tuples as lists, as they come back from JSON)."""
+        values = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
 
     def replace(self, **changes: Any) -> PretrainConfig:
         """A copy with some fields changed (the original is never mutated)."""
@@ -173,8 +185,10 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
         # at 64k steps, 0.53 vs 0.30 at 350k; late fusion plateaued near 0.35). n_step=4 (with
         # the one-step lower bound): level 1 passed at 2.51M env steps vs 3.06M with n_step=1
         # (one seed each), 5% fewer env steps/s; plain 4- or 8-step returns were worse early on.
+        # conv_strides (1, 2): level 1 passed at 0.70M env steps vs 2.51M with (2, 2) (probe,
+        # one seed), at ~3.4x the cost per env step; see README "Maze".
         return PretrainConfig(
             env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
-            n_step=4,
+            n_step=4, conv_strides=(1, 2),
         )  # fmt: skip
     return PretrainConfig(env=env)

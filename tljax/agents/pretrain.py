@@ -267,6 +267,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         hidden=config.hidden,
         gnn_rounds=config.gnn_rounds,
         task_planes=config.task_planes,
+        conv_strides=config.conv_strides,
     )
     optimizer = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)

@@ -1,9 +1,12 @@
 """A circular replay buffer inside jit: fixed-size arrays, masked insertion, uniform sampling.
 
-Written here rather than taken from flashbax (not installed in this project's environment) because
-the pre-training loop needs one thing flashbax's flat buffer lacks: inserting a *variable* number
-of items per step (the valid prefix of a relabelled HER episode) with static shapes. Items are any
-pytree of arrays sharing a leading axis.
+Written here rather than taken from flashbax because the pre-training loop needs one thing
+flashbax's item buffer lacks: inserting a *variable* number of items per step (the valid prefix
+of a relabelled HER episode) with static shapes. For the fixed-size part (add ``num_envs *
+n_step`` rows, sample a batch) the two cost the same inside a scan: 183 vs 186 us per iteration
+for Maze transitions, 28 vs 29 us for Letter (quiet 2-core CPU, ``python benchmarks/replay.py``),
+under 1% of a pre-training iteration either way. Items are any pytree of arrays sharing a
+leading axis.
 """
 
 from __future__ import annotations

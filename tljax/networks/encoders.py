@@ -80,14 +80,18 @@ class ObservationCNN(nn.Module):
 
     Attributes:
         features: output embedding width.
-        channels: conv channels per layer; every layer has a 3x3 kernel and stride 2 (stride 1
-            first layers cost ~3x more on CPU for no measured gain at these grid sizes). The
-            layers are :class:`PatchConv` (named ``Conv_<i>`` like ``nn.Conv`` layers, so
-            parameters are interchangeable with ``nn.Conv``'s).
+        channels: conv channels per layer; every layer has a 3x3 kernel. The layers are
+            :class:`PatchConv` (named ``Conv_<i>`` like ``nn.Conv`` layers, so parameters are
+            interchangeable with ``nn.Conv``'s).
+        strides: the stride of each layer (same length as ``channels``). ``(2, 2)`` takes an
+            11x11 grid to 6x6 then 3x3; ``(1, 2)`` keeps 11x11 then 6x6, costs ~3.4x more per
+            env step in pre-training on CPU, gave no measured gain on the Letter world and a
+            large one on the Maze (``tljax.agents.config.default_config``).
     """
 
     features: int = 128
     channels: tuple[int, ...] = (16, 32)
+    strides: tuple[int, ...] = (2, 2)
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -99,9 +103,13 @@ class ObservationCNN(nn.Module):
         Returns:
             ``float32[batch, features]``.
         """
+        if len(self.strides) != len(self.channels):
+            raise ValueError(
+                f"strides {self.strides} must have one entry per conv layer {self.channels}"
+            )
         x = obs.astype(jnp.float32)
-        for i, ch in enumerate(self.channels):
-            x = nn.relu(PatchConv(ch, (3, 3), strides=(2, 2), name=f"Conv_{i}")(x))
+        for i, (ch, s) in enumerate(zip(self.channels, self.strides, strict=True)):
+            x = nn.relu(PatchConv(ch, (3, 3), strides=(s, s), name=f"Conv_{i}")(x))
         x = x.reshape((x.shape[0], -1))
         return nn.relu(nn.Dense(self.features)(x))
 

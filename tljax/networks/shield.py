@@ -51,6 +51,7 @@ class ShieldQNetwork(nn.Module):
             "where is what this path needs" map) are appended to the observation before the CNN.
             The CNN then runs once per (observation, path) pair, ``num_paths`` times the cost.
             0 (default) is late fusion only: the CNN runs once per observation.
+        conv_strides: stride of each of the CNN's two conv layers (:class:`ObservationCNN`).
     """
 
     num_actions: int
@@ -61,13 +62,16 @@ class ShieldQNetwork(nn.Module):
     hidden: int = 128
     gnn_rounds: int = 2
     task_planes: int = 0
+    conv_strides: tuple[int, ...] = (2, 2)
 
     def setup(self):
         if self.path_encoder not in PATH_ENCODERS:
             raise ValueError(
                 f"path_encoder must be one of {PATH_ENCODERS}, got {self.path_encoder!r}"
             )
-        self.obs_encoder = ObservationCNN(features=self.obs_features)
+        self.obs_encoder = ObservationCNN(
+            features=self.obs_features, strides=tuple(self.conv_strides)
+        )
         if self.path_encoder == "gnn":
             self.task_encoder = PathGNN(self.num_letters, self.features, self.gnn_rounds)
         elif self.path_encoder == "gnn2":

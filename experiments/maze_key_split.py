@@ -1,0 +1,91 @@
+"""Maze diagnosis: a shield's level-1 greedy success, split by whether the task needs a key.
+
+A level-1 task needs a key when no letter of its paths can be reached from the start without
+passing a locked door (flood fill over the fresh layout). The episodes are fresh layouts (not the
+training pool) and tasks drawn like level-1 training tasks; the policy is greedy in the shield's
+task value, as in the in-loop evaluation. Prints one JSON line.
+
+Usage: python experiments/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tljax.agents import checkpoint
+from tljax.agents.config import PretrainConfig
+from tljax.agents.pretrain import make_env, make_train
+from tljax.envs import maze
+from tljax.envs.grid import flood_fill
+from tljax.logic import progress, remaining_suffixes, satisfied
+from tljax.networks.shield import task_value
+
+
+def needs_key(state: maze.MazeState, task, num_letters: int) -> jax.Array:
+    """bool[]: no letter of the task's paths is reachable from the start without a door."""
+    grid = maze.absolute_grid(state).astype(jnp.int32)
+    start = jnp.zeros(grid.shape, bool).at[state.position[0], state.position[1]].set(True)
+    reached = flood_fill(start, (grid != maze.WALL) & (grid < maze.door_code(num_letters, 0)))
+    letters = task.paths[:, 0].astype(jnp.int32)
+    present = jnp.stack([jnp.any(reached & (grid == maze.FIRST_LETTER + i))
+                         for i in range(num_letters)])  # fmt: skip
+    return ~jnp.any((letters >= 0) & present[jnp.maximum(letters, 0)])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", help="a pretrain --out dir")
+    parser.add_argument("--episodes", type=int, default=512)
+    parser.add_argument("--seed", type=int, default=123)
+    args = parser.parse_args()
+    params, meta = checkpoint.restore_params(os.path.join(args.run_dir, "checkpoints"))
+    config = PretrainConfig.from_dict(meta["config"])
+    if not config.env.startswith("Maze"):
+        raise ValueError(f"the run's env must be a Maze, got {config.env!r}")
+    trainer = make_train(config.replace(layout_pool_size=0))
+    env, env_params = make_env(config.env, config.max_episode_steps)
+    n, num_letters = args.episodes, int(env.num_letters)
+    k_reset, k_task, k_run = jax.random.split(jax.random.key(args.seed), 3)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), env_params)
+    task = jax.vmap(trainer.sample_level_task, in_axes=(0, None))(
+        jax.random.split(k_task, n), jnp.int32(1)
+    )
+    keyed = np.asarray(jax.jit(jax.vmap(needs_key, in_axes=(0, 0, None)), static_argnums=2)(
+        state, task, num_letters))  # fmt: skip
+
+    @jax.jit
+    def episodes(obs, state, task, key):
+        def body(carry, k):
+            obs, state, task, done = carry
+            suffixes = jax.vmap(remaining_suffixes)(task)
+            q = task_value(trainer.network.apply(params, obs, suffixes), suffixes[..., 0] >= 0)
+            action = jnp.argmax(q + 1e-6 * jax.random.uniform(k, q.shape), -1).astype(jnp.int32)
+            obs, state, _, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(k, n), state, action, env_params
+            )
+            task = jax.vmap(progress)(task, info["letter"].astype(jnp.int32))
+            return (obs, state, task, done | jax.vmap(satisfied)(task)), None
+
+        init = (obs, state, task, jnp.zeros(n, bool))
+        steps = jax.random.split(key, config.max_episode_steps)
+        return jax.lax.scan(body, init, steps)[0][-1]
+
+    done = np.asarray(episodes(obs, state, task, k_run))
+    print(json.dumps({
+        "experiment": "maze_key_split", "run_dir": os.path.basename(os.path.normpath(args.run_dir)),
+        "level_reached": meta.get("level"), "episodes": n, "seed": args.seed,
+        "success": round(float(done.mean()), 3),
+        "share_needing_key": round(float(keyed.mean()), 3),
+        "success_no_key": round(float(done[~keyed].mean()), 3),
+        "success_key": round(float(done[keyed].mean()), 3),
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
