@@ -84,8 +84,8 @@ class ObservationCNN(nn.Module):
             :class:`PatchConv` (named ``Conv_<i>`` like ``nn.Conv`` layers, so parameters are
             interchangeable with ``nn.Conv``'s).
         strides: the stride of each layer (same length as ``channels``). ``(2, 2)`` takes an
-            11x11 grid to 6x6 then 3x3; ``(1, 2)`` keeps 11x11 then 6x6, costs ~3.4x more per
-            env step in pre-training on CPU, gave no measured gain on the Letter world and a
+            11x11 grid to 6x6 then 3x3; ``(1, 2)`` keeps 11x11 then 6x6, costs 2.5x more per
+            env step in Maze pre-training on CPU, gave no measured gain on the Letter world and a
             large one on the Maze (``tljax.agents.config.default_config``).
     """
 
