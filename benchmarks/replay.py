@@ -32,7 +32,7 @@ from tljax.agents.replay import replay_add, replay_init, replay_sample
 
 def checksum(tree) -> jax.Array:
     """A scalar that depends on every leaf (keeps XLA from dropping the sample)."""
-    return sum(jnp.sum(leaf[:, ...].reshape(leaf.shape[0], -1)[:, 0], dtype=jnp.float32)
+    return sum(jnp.sum(leaf.reshape(leaf.shape[0], -1)[:, 0], dtype=jnp.float32)
                for leaf in jax.tree.leaves(tree))  # fmt: skip
 
 
@@ -53,45 +53,46 @@ def main() -> None:
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)) + i.astype(x.dtype),
                             example)  # fmt: skip
 
-    def own_chunk(state, key):
-        def body(carry, i):
-            buf, acc = carry
-            buf = replay_add(buf, batch_of(rows, i), jnp.ones((rows,), bool))
-            sample = replay_sample(buf, jax.random.fold_in(key, i), batch_size)
-            return (buf, acc + checksum(sample)), None
+    def make_chunk(add, sample):
+        """A jittable scan of ``--iters`` iterations of ``add(buf, i, key)`` then ``sample``."""
 
-        return jax.lax.scan(body, state, jnp.arange(args.iters))[0]
+        def chunk(state, key):
+            def body(carry, i):
+                buf, acc = carry
+                k = jax.random.fold_in(key, i)
+                buf = add(buf, i, k)
+                return (buf, acc + checksum(sample(buf, k))), None
 
-    def own_her_chunk(state, key):
-        def body(carry, i):
-            buf, acc = carry
-            k = jax.random.fold_in(key, i)
-            length = jax.random.randint(k, (config.her_episodes_per_iteration, 1), 1,
-                                        config.max_episode_steps + 1)  # fmt: skip
-            valid = (jnp.arange(config.max_episode_steps) < length).reshape(-1)
-            buf = replay_add(buf, batch_of(her_rows, i), valid)
-            sample = replay_sample(buf, k, batch_size)
-            return (buf, acc + checksum(sample)), None
+            return jax.lax.scan(body, state, jnp.arange(args.iters))[0]
 
-        return jax.lax.scan(body, state, jnp.arange(args.iters))[0]
+        return chunk
+
+    def own_add(buf, i, _):
+        return replay_add(buf, batch_of(rows, i), jnp.ones((rows,), bool))
+
+    def own_her_add(buf, i, k):
+        length = jax.random.randint(k, (config.her_episodes_per_iteration, 1), 1,
+                                    config.max_episode_steps + 1)  # fmt: skip
+        valid = (jnp.arange(config.max_episode_steps) < length).reshape(-1)
+        return replay_add(buf, batch_of(her_rows, i), valid)
+
+    def own_sample(buf, k):
+        return replay_sample(buf, k, batch_size)
 
     fbx_buffer = fbx.make_item_buffer(
         max_length=capacity, min_length=1, sample_batch_size=batch_size, add_batches=True
     )
 
-    def fbx_chunk(state, key):
-        def body(carry, i):
-            buf, acc = carry
-            buf = fbx_buffer.add(buf, batch_of(rows, i))
-            sample = fbx_buffer.sample(buf, jax.random.fold_in(key, i)).experience
-            return (buf, acc + checksum(sample)), None
+    def fbx_add(buf, i, _):
+        return fbx_buffer.add(buf, batch_of(rows, i))
 
-        return jax.lax.scan(body, state, jnp.arange(args.iters))[0]
+    def fbx_sample(buf, k):
+        return fbx_buffer.sample(buf, k).experience
 
     variants = {
-        "own": (own_chunk, replay_init(example, capacity)),
-        "flashbax_item_buffer": (fbx_chunk, fbx_buffer.init(example)),
-        "own_her_masked": (own_her_chunk, replay_init(example, capacity)),
+        "own": (make_chunk(own_add, own_sample), replay_init(example, capacity)),
+        "flashbax_item_buffer": (make_chunk(fbx_add, fbx_sample), fbx_buffer.init(example)),
+        "own_her_masked": (make_chunk(own_her_add, own_sample), replay_init(example, capacity)),
     }
     compiled, states = {}, {}
     key = jax.random.key(0)

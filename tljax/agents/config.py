@@ -184,7 +184,8 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
         # task_planes: early fusion doubled level-1 success per env step on the Maze (0.36 vs 0.17
         # at 64k steps, 0.53 vs 0.30 at 350k; late fusion plateaued near 0.35). n_step=4 (with
         # the one-step lower bound): level 1 passed at 2.51M env steps vs 3.06M with n_step=1
-        # (one seed each), 5% fewer env steps/s; plain 4- or 8-step returns were worse early on.
+        # (one seed each), 5% fewer env steps/s at conv_strides (2, 2) and 18% fewer at (1, 2)
+        # (its extra target pass runs the bigger CNN); plain 4- or 8-step returns were worse.
         # conv_strides (1, 2): level 1 passed at 0.58-0.75M env steps (3 seeds) vs 2.51M with
         # (2, 2) (one seed), at 2.5x the cost per env step; see README "Maze".
         return PretrainConfig(
