@@ -137,6 +137,48 @@ def test_observation_matches_numpy_reference():
     assert obs.shape == ENV.observation_shape(PARAMS) == (11, 11, 14)
 
 
+def reference_padded_obs(grid: np.ndarray, held, pos) -> np.ndarray:
+    """The 21x21 view: the map on a wall canvas, cut around the agent."""
+    h, w = grid.shape
+    canvas = np.full((3 * h - 2, 3 * w - 2), WALL, np.int8)
+    canvas[h - 1 : 2 * h - 1, w - 1 : 2 * w - 1] = grid
+    view = canvas[pos[0] : pos[0] + 2 * h - 1, pos[1] : pos[1] + 2 * w - 1]
+    obs = np.zeros((*view.shape, L + 8), np.uint8)
+    for code in range(WALL, DOOR1 + 1):
+        obs[..., code - WALL] = view == code
+    obs[..., L + 5] = held[0]
+    obs[..., L + 6] = held[1]
+    obs[h - 1, w - 1, L + 7] = 1
+    return obs
+
+
+def test_padded_view_matches_numpy_reference():
+    env = MazeEnv(room_size=4, view="padded")
+    step = jax.jit(env.step)
+    layout = MazeLayout(grid=jnp.asarray(toy_grid()), agent_start=jnp.asarray((2, 4), jnp.int32))
+    state = env.state_from_layout(layout)
+    obs = env.get_obs(state, PARAMS)
+    # Corners of the map: every reachable offset of the 21x21 canvas is used at some position.
+    actions = [UP, LEFT, LEFT, RIGHT, RIGHT, DOWN, RIGHT, RIGHT, DOWN, DOWN, LEFT, DOWN, DOWN]
+    for action in [None, *actions]:
+        if action is not None:
+            obs, state, *_ = step(KEY, state, action, PARAMS)
+        grid = np.asarray(absolute_grid(state))
+        pos = np.asarray(state.position)
+        expected = reference_padded_obs(grid, np.asarray(state.held_keys), pos)
+        np.testing.assert_array_equal(np.asarray(obs), expected)
+    assert obs.shape == env.observation_shape(PARAMS) == (21, 21, 14)
+    assert env.name == "Maze-11x11-padded"
+    # The same dynamics as the torus view: identical positions and events.
+    torus_state = toy_state(start=(2, 4))
+    padded_state = env.state_from_layout(layout)
+    for action in actions:
+        *_, torus_state, r_t, _, _, info_t = STEP(KEY, torus_state, action, PARAMS)
+        *_, padded_state, r_p, _, _, info_p = step(KEY, padded_state, action, PARAMS)
+        assert int(info_t["letter"]) == int(info_p["letter"]) and float(r_t) == float(r_p)
+        np.testing.assert_array_equal(torus_state.position, padded_state.position)
+
+
 def python_solvable(grid: np.ndarray, start) -> bool:
     """Independent BFS over (cell, held keys): every letter and key reachable."""
     start = (int(start[0]), int(start[1]))
@@ -211,5 +253,7 @@ def test_determinism_and_bad_input():
         MazeEnv(room_size=1)
     with pytest.raises(ValueError, match="num_letters"):
         MazeEnv(num_letters=3)
+    with pytest.raises(ValueError, match="view"):
+        MazeEnv(view="fisheye")
     with pytest.raises(ValueError, match="action"):
         ENV.step(KEY, toy_state(), -1, PARAMS)

@@ -19,6 +19,20 @@ def test_committed_letter_shield_solves_unseen_level3_tasks():
     assert result["success_rate"] >= 0.85
 
 
+def test_epsilon_greedy_evaluation():
+    """epsilon 1 is the uniform random policy: far below the trained shield at level 3; a tiny
+    epsilon gives the greedy rate within a few episodes' difference."""
+    kwargs = dict(env=None, level=3, episodes=128, seed=11)
+    greedy = evaluate_checkpoint(str(PRETRAINED), **kwargs)["success_rate"]
+    random = evaluate_checkpoint(str(PRETRAINED), epsilon=1.0, **kwargs)
+    assert random["epsilon"] == 1.0 and random["success_rate"] < greedy - 0.3
+    near = evaluate_checkpoint(str(PRETRAINED), epsilon=0.01, **kwargs)["success_rate"]
+    assert abs(near - greedy) <= 0.05
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="epsilon must be in"):
+            evaluate_checkpoint(str(PRETRAINED), epsilon=bad, **kwargs)
+
+
 def test_missing_and_damaged_checkpoints_raise_value_error(tmp_path):
     with pytest.raises(ValueError, match="holds no checkpoint"):
         checkpoint.restore_params(str(tmp_path / "nothing-here"))

@@ -93,6 +93,34 @@ def test_patch_conv_equals_flax_conv(shape, strides):
     chex.assert_trees_all_close(grads[0], grads[1], rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("strides", [(1, 2), (2, 2)])
+def test_cnn_with_extra_planes_equals_cnn_of_the_concatenation(strides):
+    """Early fusion computes the observation's share of the first layer once: the same values
+    and gradients as running the CNN on each [observation, planes] concatenation."""
+    obs = jax.random.bernoulli(jax.random.key(0), 0.3, (3, 11, 11, 5)).astype(jnp.float32)
+    planes = jax.random.normal(jax.random.key(1), (3, 2, 11, 11, 4))
+    joint = jnp.concatenate([jnp.broadcast_to(obs[:, None], (3, 2, 11, 11, 5)), planes], -1)
+    cnn = ObservationCNN(features=8, channels=(4, 6), strides=strides)
+    params = cnn.init(jax.random.key(2), joint.reshape(6, 11, 11, 9))
+    assert cnn.init(jax.random.key(2), obs, planes)["params"].keys() == params["params"].keys()
+    chex.assert_trees_all_equal_shapes(cnn.init(jax.random.key(2), obs, planes), params)
+
+    def split(p, planes):
+        return cnn.apply(p, obs, planes)
+
+    def reference(p, planes):
+        concat = jnp.concatenate([jnp.broadcast_to(obs[:, None], planes.shape[:-1] + (5,)),
+                                  planes], -1)  # fmt: skip
+        return cnn.apply(p, concat.reshape(-1, 11, 11, 9)).reshape(3, 2, -1)
+
+    got, expected = split(params, planes), reference(params, planes)
+    chex.assert_shape(got, (3, 2, 8))
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    grads = [jax.grad(lambda p, pl, f=f: (f(p, pl) ** 2).sum(), argnums=(0, 1))(params, planes)
+             for f in (split, reference)]  # fmt: skip
+    chex.assert_trees_all_close(grads[0], grads[1], rtol=1e-4, atol=1e-4)
+
+
 def test_task_planes_make_the_cnn_see_each_path():
     """With early fusion the CNN input depends on the path: its gradient wrt the plane kernel is
     nonzero, and one path's Q does not change when another path of the batch row changes."""

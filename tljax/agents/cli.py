@@ -43,6 +43,8 @@ def register(subparsers) -> None:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--max-num-paths", type=int, default=None,
                    help="most paths per test task (default: the training range)")
+    e.add_argument("--epsilon", type=float, default=0.0,
+                   help="share of random actions (default 0: greedy, as in training's evaluation)")
     e.set_defaults(func=run_evaluate)
 
 
@@ -101,12 +103,14 @@ def evaluate_checkpoint(
     episodes: int,
     seed: int,
     max_num_paths: int | None = None,
+    epsilon: float = 0.0,
 ) -> dict:
     """Success rate of the shield saved in ``checkpoint_dir`` (a pretrain out dir or its
     ``checkpoints/``) on fresh layouts and fresh random tasks of ``level``.
 
     Raises:
-        ValueError: no checkpoint, or a level outside ``1..max_depth``.
+        ValueError: no checkpoint, a level outside ``1..max_depth``, or an epsilon outside
+            ``[0, 1]``.
     """
     import jax
 
@@ -124,11 +128,15 @@ def evaluate_checkpoint(
         raise ValueError(f"level must be in 1..{config.max_depth}, got {level}")
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
     trainer = make_train(config.replace(layout_pool_size=0))
     key = jax.random.key(seed)
     if max_num_paths is not None and not 1 <= max_num_paths <= config.max_paths:
         raise ValueError(f"max_num_paths must be in 1..{config.max_paths}, got {max_num_paths}")
-    success = evaluate_levels(trainer, params, key, (level,), episodes, max_num_paths)[level]
+    success = evaluate_levels(
+        trainer, params, key, (level,), episodes, max_num_paths, float(epsilon)
+    )[level]
     return {
         "checkpoint": checkpoint_dir,
         "iteration": meta.get("iteration"),
@@ -137,6 +145,7 @@ def evaluate_checkpoint(
         "episodes": episodes,
         "seed": seed,
         "max_num_paths": max_num_paths or config.max_num_paths,
+        "epsilon": epsilon,
         "success_rate": round(success, 4),
     }
 
@@ -146,7 +155,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     try:
         result = evaluate_checkpoint(
             args.checkpoint, env=args.env, level=args.level, episodes=args.episodes,
-            seed=args.seed, max_num_paths=args.max_num_paths,
+            seed=args.seed, max_num_paths=args.max_num_paths, epsilon=args.epsilon,
         )  # fmt: skip
     except ValueError as error:
         print(f"evaluate-shield: {error}", file=sys.stderr)

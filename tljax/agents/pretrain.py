@@ -211,10 +211,12 @@ class Trainer(NamedTuple):
             the iteration counter, so the update and evaluation conditionals stay conditionals;
             each seed equals its own single-seed run up to float rounding.
         train: ``key -> (TrainState, Metrics[total_iterations])``, pure and jittable end to end.
-        evaluate: ``(params, key, level, num_episodes, max_num_paths=None) -> float32[]``
-            greedy success rate within ``max_episode_steps`` on fresh layouts and fresh random
-            tasks whose paths all have length ``level``, with ``min_paths..max_num_paths``
-            paths (default: the training range); ``num_episodes`` and ``max_num_paths`` static.
+        evaluate: ``(params, key, level, num_episodes, max_num_paths=None, epsilon=0.0) ->
+            float32[]`` greedy (with ``epsilon > 0``: epsilon-greedy) success rate within
+            ``max_episode_steps`` on fresh layouts and fresh random tasks whose paths all have
+            length ``level``, with ``min_paths..max_num_paths`` paths (default: the training
+            range); ``num_episodes`` and ``max_num_paths`` static. The in-loop evaluation and
+            the curriculum use greedy.
         sample_level_task: ``(key, level) -> TaskState`` training task of a level.
     """
 
@@ -406,6 +408,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         level: jax.Array,
         num_episodes: int,
         max_num_paths: int | None = None,
+        epsilon: float | jax.Array = 0.0,
     ) -> jax.Array:
         max_num_paths = config.max_num_paths if max_num_paths is None else max_num_paths
         key_env, key_task, key_run = jax.random.split(key, 3)
@@ -418,6 +421,11 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             obs, env_state, task, done = carry
             key_act, key_step = jax.random.split(key_t)
             action = greedy(key_act, task_q(params, obs, task))
+            if not (isinstance(epsilon, float) and epsilon == 0.0):  # a Python 0.0: greedy
+                key_eps, key_rand = jax.random.split(jax.random.fold_in(key_act, 1))
+                explore = jax.random.uniform(key_eps, (num_episodes,)) < epsilon
+                random_action = jax.random.randint(key_rand, (num_episodes,), 0, num_actions)
+                action = jnp.where(explore, random_action.astype(jnp.int32), action)
             obs, env_state, _, _, _, info = v_step(
                 jax.random.split(key_step, num_episodes), env_state, action, eval_params
             )

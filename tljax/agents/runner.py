@@ -39,8 +39,9 @@ def evaluate_levels(
     levels: tuple[int, ...],
     episodes: int,
     max_num_paths: int | None = None,
+    epsilon: float = 0.0,
 ) -> dict[int, float]:
-    """Greedy success rate per level on fresh layouts and fresh random tasks.
+    """Greedy (or epsilon-greedy) success rate per level on fresh layouts and fresh random tasks.
 
     Args:
         trainer: from ``make_train``.
@@ -49,14 +50,16 @@ def evaluate_levels(
         levels: levels to evaluate.
         episodes: episodes per level (static; one compile for all levels).
         max_num_paths: most paths per test task (default: the training range).
+        epsilon: share of random actions (static); 0 (default) is greedy.
 
     Returns:
         ``{level: success_rate}``.
     """
-    fn = jax.jit(trainer.evaluate, static_argnums=(3, 4))
+    fn = jax.jit(trainer.evaluate, static_argnums=(3, 4, 5))
     return {
         int(level): float(
-            fn(params, jax.random.fold_in(key, level), jnp.int32(level), episodes, max_num_paths)
+            fn(params, jax.random.fold_in(key, level), jnp.int32(level), episodes, max_num_paths,
+               float(epsilon))  # fmt: skip
         )
         for level in levels
     }

@@ -28,6 +28,14 @@ Observation ``uint8[H, W, num_letters + 8]``, the whole grid rolled so that the 
 centre cell (the outer wall shows where the map ends). Channels: 0 wall, ``1..num_letters`` the
 letters, then key 0, key 1 (on the map), door 0, door 1 (locked), held key 0, held key 1 (whole
 planes of ones while held), agent (the centre cell).
+
+``view="padded"`` (registered as ``Maze-11x11-padded``) shows the same channels on a
+``(2H - 1) x (2W - 1)`` canvas centred on the agent, cells beyond the map drawn as wall, so the
+rooms never wrap around the view's edge (:func:`padded_view`). The dynamics are the same. With the
+shield's CNN at conv strides (2, 2) (the same conv cost as (1, 2) on the 11x11 torus view) it
+learned level-1 tasks more slowly than the default torus view at (1, 2): mean in-loop success
+0.48 against 0.63-0.65 (three torus seeds) at 300k-400k env steps
+(``experiments/results/maze_view_probe``).
 """
 
 from __future__ import annotations
@@ -54,6 +62,7 @@ WALL = 1
 FIRST_LETTER = 2  # code of letter i is FIRST_LETTER + i
 NUM_DOORS = 2
 NUM_ROOMS = 4
+VIEWS = ("torus", "padded")
 # Rooms joined by corridor c: CORRIDOR_ROOMS[c] = (room a, room b).
 CORRIDOR_ROOMS = ((0, 1), (2, 3), (0, 2), (1, 3))
 
@@ -125,12 +134,16 @@ class MazeEnv(Environment[MazeParams, MazeState]):
     Args:
         room_size: interior side of each room (4 gives ``Maze-11x11``).
         num_letters: letters spread over the rooms (6 in the paper).
+        view: ``"torus"`` (the map rolled around the agent, ``H x W``) or ``"padded"`` (the map
+            on a ``(2H - 1) x (2W - 1)`` wall canvas around the agent); see the module docstring.
 
     Raises:
         ValueError: naming the size that does not fit.
     """
 
-    def __init__(self, room_size: int = 4, num_letters: int = 6):
+    def __init__(self, room_size: int = 4, num_letters: int = 6, view: str = "torus"):
+        if view not in VIEWS:
+            raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
         if room_size < 2:
             raise ValueError(f"room_size must be >= 2, got {room_size}")
         if num_letters < NUM_ROOMS:
@@ -145,7 +158,8 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         self.room_size = room_size
         self.num_letters = num_letters
         self.height = self.width = 2 * room_size + 3
-        self.name = f"Maze-{self.height}x{self.width}"
+        self.view = view
+        self.name = f"Maze-{self.height}x{self.width}" + ("-padded" if view == "padded" else "")
 
     def default_params(self) -> MazeParams:
         return MazeParams(
@@ -155,6 +169,8 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         )
 
     def observation_shape(self, params: MazeParams | None = None) -> tuple[int, int, int]:
+        if self.view == "padded":
+            return (2 * self.height - 1, 2 * self.width - 1, self.num_letters + 8)
         return (self.height, self.width, self.num_letters + 8)
 
     # ----------------------------------------------------------------------------------- layout
@@ -331,8 +347,11 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         return state, reward, terminated, truncated, {"letter": letter}
 
     def get_obs(self, state: MazeState, params: MazeParams) -> jax.Array:
-        height, width = self.height, self.width
-        planes = one_hot_planes(state.grid, WALL, self.num_letters + 5)
+        grid, height, width = state.grid, self.height, self.width
+        if self.view == "padded":
+            grid = padded_view(grid, state.position)
+            height, width = grid.shape
+        planes = one_hot_planes(grid, WALL, self.num_letters + 5)
         held = jnp.broadcast_to(state.held_keys.astype(jnp.uint8), (height, width, NUM_DOORS))
         return jnp.concatenate([planes, held, centre_plane(height, width)], axis=-1)
 
@@ -345,6 +364,28 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         from tljax.envs.rendering import ascii_maze
 
         return ascii_maze(state, self.num_letters)
+
+
+def padded_view(grid: jax.Array, position: jax.Array) -> jax.Array:
+    """The agent-frame map on a ``(2H - 1) x (2W - 1)`` canvas, cells beyond the map as wall.
+
+    Every offset ``(dr, dc)`` with ``|dr| < H``, ``|dc| < W`` from the agent has its own cell, so
+    the rooms stay contiguous around the agent wherever it stands (the torus view wraps them).
+
+    Args:
+        grid: int8[H, W] agent-frame cell codes (agent on the centre cell).
+        position: int32[2], the agent's absolute ``(row, col)``.
+
+    Returns:
+        int8[2H - 1, 2W - 1] cell codes, agent on the centre cell.
+    """
+    height, width = grid.shape
+    d_rows = np.arange(-(height - 1), height)
+    d_cols = np.arange(-(width - 1), width)
+    tiled = grid[(height // 2 + d_rows) % height][:, (width // 2 + d_cols) % width]
+    inside_r = (position[0] + d_rows >= 0) & (position[0] + d_rows < height)
+    inside_c = (position[1] + d_cols >= 0) & (position[1] + d_cols < width)
+    return jnp.where(inside_r[:, None] & inside_c[None, :], tiled, jnp.int8(WALL))
 
 
 def _centre_mask(size: int) -> np.ndarray:

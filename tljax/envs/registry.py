@@ -16,6 +16,8 @@ _REGISTRY: dict[str, Callable[[], Environment]] = {
     "Maze-9x9": lambda: MazeEnv(room_size=3),  # 3x3 rooms: smaller, faster observation
     "Maze-11x11": lambda: MazeEnv(room_size=4),  # the default Maze: 4x4 rooms
     "Maze-13x13": lambda: MazeEnv(room_size=5),
+    # The same world seen on a 21x21 canvas, beyond the map as wall (rooms never wrap).
+    "Maze-11x11-padded": lambda: MazeEnv(room_size=4, view="padded"),
 }
 
 

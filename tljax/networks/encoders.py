@@ -48,20 +48,40 @@ class PatchConv(nn.Module):
     strides: tuple[int, int] = (1, 1)
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        """Convolves ``x``.
+    def __call__(self, x: jax.Array, extra: jax.Array | None = None) -> jax.Array:
+        """Convolves ``x``, or ``x`` with each group of ``extra`` channels appended.
+
+        With ``extra``, the result equals convolving ``concatenate([x broadcast over P, extra],
+        -1)`` (the kernel has ``in + k`` input channels, ``x``'s first), but the ``x`` part is
+        computed once for all ``P`` groups: the convolution is linear in its input channels.
 
         Args:
             x: ``float32[batch, height, width, in]``.
+            extra: optional ``float32[batch, P, height, width, k]``.
 
         Returns:
-            ``float32[batch, ceil(height / sh), ceil(width / sw), features]``.
+            ``float32[batch, ceil(height / sh), ceil(width / sw), features]``, or with ``extra``
+            ``float32[batch, P, ceil(height / sh), ceil(width / sw), features]``.
         """
-        (kh, kw), (sh, sw) = self.kernel_size, self.strides
+        channels = x.shape[-1] + (0 if extra is None else extra.shape[-1])
+        kh, kw = self.kernel_size
         kernel = self.param(
-            "kernel", nn.initializers.lecun_normal(), (kh, kw, x.shape[-1], self.features)
+            "kernel", nn.initializers.lecun_normal(), (kh, kw, channels, self.features)
         )
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        own = kernel[:, :, : x.shape[-1]].reshape(-1, self.features)
+        out = self._patches(x) @ own + bias
+        if extra is None:
+            return out
+        batch, groups = extra.shape[:2]
+        added = kernel[:, :, x.shape[-1] :].reshape(-1, self.features)
+        flat = extra.reshape(batch * groups, *extra.shape[2:])
+        added = (self._patches(flat) @ added).reshape(batch, groups, *out.shape[1:])
+        return out[:, None] + added
+
+    def _patches(self, x: jax.Array) -> jax.Array:
+        """``[B, out_h, out_w, kh * kw * in]``: the SAME-padded patches, kernel (i, j) order."""
+        (kh, kw), (sh, sw) = self.kernel_size, self.strides
         pads = jax.lax.padtype_to_pads(x.shape[1:3], (kh, kw), (sh, sw), "SAME")
         x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
         out_h = (x.shape[1] - kh) // sh + 1
@@ -70,9 +90,8 @@ class PatchConv(nn.Module):
             x[:, i : i + sh * (out_h - 1) + 1 : sh, j : j + sw * (out_w - 1) + 1 : sw]
             for i in range(kh)
             for j in range(kw)
-        ]  # kh * kw of [B, out_h, out_w, in], in the kernel's (i, j) order
-        patches = jnp.concatenate(patches, axis=-1)
-        return patches @ kernel.reshape(-1, self.features) + bias
+        ]  # kh * kw of [B, out_h, out_w, in]
+        return jnp.concatenate(patches, axis=-1)
 
 
 class ObservationCNN(nn.Module):
@@ -94,23 +113,30 @@ class ObservationCNN(nn.Module):
     strides: tuple[int, ...] = (2, 2)
 
     @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
-        """Embeds a batch of observations.
+    def __call__(self, obs: jax.Array, extra: jax.Array | None = None) -> jax.Array:
+        """Embeds a batch of observations, or each (observation, extra planes) pair.
 
         Args:
             obs: ``[batch, height, width, channels]`` uint8/bool/float grid.
+            extra: optional ``float32[batch, P, height, width, k]``: ``P`` groups of planes,
+                each appended to the observation's channels (early fusion,
+                :class:`tljax.networks.shield.TaskPlanes`). The first layer computes the
+                observation's share once (:class:`PatchConv`), the rest runs per pair.
 
         Returns:
-            ``float32[batch, features]``.
+            ``float32[batch, features]``, or with ``extra`` ``float32[batch, P, features]``.
         """
         if len(self.strides) != len(self.channels):
             raise ValueError(
                 f"strides {self.strides} must have one entry per conv layer {self.channels}"
             )
         x = obs.astype(jnp.float32)
+        lead = x.shape[:1] if extra is None else extra.shape[:2]
         for i, (ch, s) in enumerate(zip(self.channels, self.strides, strict=True)):
-            x = nn.relu(PatchConv(ch, (3, 3), strides=(s, s), name=f"Conv_{i}")(x))
-        x = x.reshape((x.shape[0], -1))
+            conv = PatchConv(ch, (3, 3), strides=(s, s), name=f"Conv_{i}")
+            x = nn.relu(conv(x, extra) if i == 0 else conv(x))
+            x = x.reshape(-1, *x.shape[-3:])  # [B * P, ...] after the first layer
+        x = x.reshape((*lead, -1))
         return nn.relu(nn.Dense(self.features)(x))
 
 

@@ -49,7 +49,10 @@ class ShieldQNetwork(nn.Module):
         task_planes: ``k > 0`` adds early fusion: each path's embedding sets the weights of a
             1x1 convolution over the observation channels, whose ``k`` output planes (a learned
             "where is what this path needs" map) are appended to the observation before the CNN.
-            The CNN then runs once per (observation, path) pair, ``num_paths`` times the cost.
+            The CNN then runs once per (observation, path) pair, except the observation's share
+            of the first layer, computed once (:class:`ObservationCNN` with ``extra``; on the
+            Maze default config this took pre-training from 725-762 to 930-974 env steps/s,
+            2-core CPU, same process layout, against concatenating the planes first).
             0 (default) is late fusion only: the CNN runs once per observation.
         conv_strides: stride of each of the CNN's two conv layers (:class:`ObservationCNN`).
     """
@@ -96,12 +99,9 @@ class ShieldQNetwork(nn.Module):
         """
         path_emb = self.task_encoder(suffixes)  # [B, P, 2F]
         if self.task_planes > 0:
-            batch, num_paths = path_emb.shape[:2]
             x = obs.astype(jnp.float32)  # [B, H, W, C]
             planes = self.plane_encoder(x, path_emb)  # [B, P, H, W, k]
-            x = jnp.broadcast_to(x[:, None], (batch, num_paths, *x.shape[1:]))
-            x = jnp.concatenate([x, planes], -1).reshape(batch * num_paths, *x.shape[2:4], -1)
-            obs_b = self.obs_encoder(x).reshape(batch, num_paths, -1)  # [B, P, O]
+            obs_b = self.obs_encoder(x, planes)  # [B, P, O]
         else:
             obs_emb = self.obs_encoder(obs)  # [B, O]
             obs_b = jnp.broadcast_to(obs_emb[:, None], (*path_emb.shape[:-1], obs_emb.shape[-1]))
