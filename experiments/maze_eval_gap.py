@@ -102,7 +102,7 @@ def main() -> None:
     for name, env_params, sampler, epsilon in rows:
         done, looping, still = map(np.asarray, run(env_params, sampler, jnp.float32(epsilon), key))
         failed = ~done
-        share = (lambda x: round(float(x[failed].mean()), 3) if failed.any() else None)
+        share = (lambda x, f=failed: round(float(x[f].mean()), 3) if f.any() else None)
         print(json.dumps({
             "experiment": "maze_eval_gap", "level": args.level, "episodes": n, "seed": args.seed,
             "level_reached": meta.get("level"), "row": name,
