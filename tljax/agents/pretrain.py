@@ -421,11 +421,11 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             obs, env_state, task, done = carry
             key_act, key_step = jax.random.split(key_t)
             action = greedy(key_act, task_q(params, obs, task))
-            if not (isinstance(epsilon, float) and epsilon == 0.0):  # a Python 0.0: greedy
-                key_eps, key_rand = jax.random.split(jax.random.fold_in(key_act, 1))
-                explore = jax.random.uniform(key_eps, (num_episodes,)) < epsilon
-                random_action = jax.random.randint(key_rand, (num_episodes,), 0, num_actions)
-                action = jnp.where(explore, random_action.astype(jnp.int32), action)
+            # Own keys (folded from key_act): epsilon 0 takes exactly the greedy actions.
+            key_eps, key_rand = jax.random.split(jax.random.fold_in(key_act, 1))
+            explore = jax.random.uniform(key_eps, (num_episodes,)) < epsilon
+            random_action = jax.random.randint(key_rand, (num_episodes,), 0, num_actions)
+            action = jnp.where(explore, random_action.astype(jnp.int32), action)
             obs, env_state, _, _, _, info = v_step(
                 jax.random.split(key_step, num_episodes), env_state, action, eval_params
             )

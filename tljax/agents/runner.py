@@ -50,16 +50,16 @@ def evaluate_levels(
         levels: levels to evaluate.
         episodes: episodes per level (static; one compile for all levels).
         max_num_paths: most paths per test task (default: the training range).
-        epsilon: share of random actions (static); 0 (default) is greedy.
+        epsilon: share of random actions; 0 (default) is greedy.
 
     Returns:
         ``{level: success_rate}``.
     """
-    fn = jax.jit(trainer.evaluate, static_argnums=(3, 4, 5))
+    fn = jax.jit(trainer.evaluate, static_argnums=(3, 4))
     return {
         int(level): float(
             fn(params, jax.random.fold_in(key, level), jnp.int32(level), episodes, max_num_paths,
-               float(epsilon))  # fmt: skip
+               jnp.float32(epsilon))  # fmt: skip
         )
         for level in levels
     }
