@@ -195,3 +195,24 @@ def test_conv_strides_round_trip_through_json(tmp_path):
     path = tmp_path / "config.json"
     path.write_text(json.dumps(config.to_dict()))
     assert PretrainConfig.from_json(str(path)) == config
+
+
+def test_config_file_changes_only_its_fields(tmp_path):
+    from tljax.__main__ import build_parser
+    from tljax.agents.cli import build_config
+    from tljax.agents.config import default_config
+
+    path = tmp_path / "ddqn.json"
+    path.write_text(json.dumps({"double_dqn": True}))
+    parse = build_parser().parse_args
+    maze = build_config(parse(["pretrain", "--env", "Maze-11x11", "--config", str(path)]))
+    assert maze == default_config("Maze-11x11").replace(double_dqn=True)
+    path.write_text(json.dumps({"env": "Maze-11x11", "gamma": 0.9}))
+    assert build_config(parse(["pretrain", "--config", str(path), "--seed", "4"])) == (
+        default_config("Maze-11x11").replace(gamma=0.9, seed=4)
+    )
+    letter = build_config(parse(["pretrain", "--env", "Letter-7x7", "--config", str(path)]))
+    assert letter == default_config("Letter-7x7").replace(gamma=0.9)
+    path.write_text(json.dumps({"gama": 0.9}))
+    with pytest.raises(ValueError, match="unknown config field.*gama"):
+        build_config(parse(["pretrain", "--config", str(path)]))

@@ -22,7 +22,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("pretrain", help="pre-train the shield (DQN + temporal-logic HER)")
     p.add_argument("--env", default=None,
                    help="Letter-7x7 (default), Maze-11x11, ...; overrides the config file's")
-    p.add_argument("--config", metavar="FILE", help="JSON object of PretrainConfig fields")
+    p.add_argument("--config", metavar="FILE",
+                   help="JSON object of PretrainConfig fields over the env's default config")
     p.add_argument("--out", default=None, help="output dir (default runs/<letter|maze>-shield/)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
     p.add_argument("--ablation", choices=ABLATIONS, default="none")
@@ -49,13 +50,12 @@ def register(subparsers) -> None:
 
 
 def build_config(args: argparse.Namespace) -> PretrainConfig:
-    """The config that ``pretrain`` flags describe (file, then ablation, then overrides)."""
-    if args.config:
-        config = PretrainConfig.from_json(args.config)
-        if args.env is not None:
-            config = config.replace(env=args.env)
-    else:
-        config = default_config(args.env or "Letter-7x7")
+    """The config that ``pretrain`` flags describe: the env's default config (``--env``, else the
+    file's ``env``, else Letter-7x7), then the config file's fields, then the ablation, then the
+    flag overrides. A file names only the fields it changes."""
+    values = PretrainConfig.read_json(args.config) if args.config else {}
+    env = args.env or values.get("env") or "Letter-7x7"
+    config = PretrainConfig.from_dict({**default_config(env).to_dict(), **values, "env": env})
     config = with_ablation(config, args.ablation)
     overrides = {
         "minutes": args.minutes,

@@ -144,14 +144,19 @@ class PretrainConfig:
             raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
         return cls(**values)
 
-    @classmethod
-    def from_json(cls, path: str) -> PretrainConfig:
-        """A config from a JSON file holding an object of field values."""
+    @staticmethod
+    def read_json(path: str) -> dict[str, Any]:
+        """The field values in a JSON file holding an object (not yet checked against fields)."""
         with open(path) as f:
             values = json.load(f)
         if not isinstance(values, dict):
             raise ValueError(f"config file {path} must hold a JSON object")
-        return cls.from_dict(values)
+        return values
+
+    @classmethod
+    def from_json(cls, path: str) -> PretrainConfig:
+        """A config from a JSON file holding an object of field values (the rest: defaults)."""
+        return cls.from_dict(cls.read_json(path))
 
     def to_dict(self) -> dict[str, Any]:
         """Field values as a JSON-ready dict (tuples as lists, as they come back from JSON)."""
