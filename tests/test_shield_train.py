@@ -213,6 +213,9 @@ def test_config_file_changes_only_its_fields(tmp_path):
     )
     letter = build_config(parse(["pretrain", "--env", "Letter-7x7", "--config", str(path)]))
     assert letter == default_config("Letter-7x7").replace(gamma=0.9)
+    path.write_text(json.dumps({"env": 7}))
+    with pytest.raises(ValueError, match="'env'"):
+        build_config(parse(["pretrain", "--config", str(path)]))
     path.write_text(json.dumps({"gama": 0.9}))
     with pytest.raises(ValueError, match="unknown config field.*gama"):
         build_config(parse(["pretrain", "--config", str(path)]))

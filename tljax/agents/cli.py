@@ -55,6 +55,8 @@ def build_config(args: argparse.Namespace) -> PretrainConfig:
     flag overrides. A file names only the fields it changes."""
     values = PretrainConfig.read_json(args.config) if args.config else {}
     env = args.env or values.get("env") or "Letter-7x7"
+    if not isinstance(env, str):
+        raise ValueError(f"config field 'env' must be an env name, got {env!r}")
     config = PretrainConfig.from_dict({**default_config(env).to_dict(), **values, "env": env})
     config = with_ablation(config, args.ablation)
     overrides = {
