@@ -4,7 +4,8 @@ Prints JSON lines (one dict per line): compile time apart from run time
 (``fn.lower(...).compile()``) and the median of ``--repeats`` timed chunks, for the default
 config and for peers timed in the same process, interleaved: without HER, acting only (no
 updates), with the other n-step setting (4 if the default is one-step, else 1) and with the
-other conv strides ((1, 2) if the default is (2, 2), else (2, 2)). Each row has
+other conv strides ((1, 2) if the default is (2, 2), else (2, 2)) and, where the default masks
+blocked actions (the Maze), without the mask. Each row has
 ``ratio_to_default`` (env-step throughput ratio). Figures on a shared 2-core CPU move by +-30%
 between runs; compare rows of one run only.
 
@@ -50,6 +51,8 @@ def main() -> None:
         f"conv_strides_{strides[0]}_{strides[1]}": base.replace(conv_strides=strides),
         "acting_only": base.replace(learning_starts=10**9),  # updates never start
     }
+    if base.mask_blocked_actions:  # the Maze default
+        variants["no_action_mask"] = base.replace(mask_blocked_actions=False)
     compiled, states = {}, {}
     for name, config in variants.items():
         trainer = make_train(config)

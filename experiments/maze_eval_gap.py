@@ -6,8 +6,9 @@ training tasks (seen paths, plus a share of shorter ones). This script evaluates
 one level under each combination it lists, on the same number of episodes, and for greedy runs
 also reports the shares of failed episodes that end, over their last 8 steps, moving back and
 forth between two cells or standing still (pushing into a wall or a locked door): the failures
-of a deterministic policy whose Q-values rank actions the wrong way round. Prints one JSON line
-per row.
+of a deterministic policy whose Q-values rank actions the wrong way round. The policy is the
+shield's (``Trainer.rollout``): with the run's ``mask_blocked_actions`` it never stands still.
+Prints one JSON line per row.
 
 Usage: python experiments/maze_eval_gap.py RUN_DIR [--level 2] [--episodes 512] [--seed 7]
 """
@@ -26,8 +27,6 @@ from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import sample_test_task
 from tljax.agents.pretrain import make_env, make_train, training_env_params
-from tljax.logic import progress, remaining_suffixes, satisfied
-from tljax.networks.shield import task_value
 
 LOOP_STEPS = 8
 
@@ -47,7 +46,6 @@ def main() -> None:
     env, fresh = make_env(config.env, config.max_episode_steps)
     pool = training_env_params(env, fresh, config.layout_pool_size, config.seed)
     n, num_letters = args.episodes, int(env.num_letters)
-    horizon = config.max_episode_steps
 
     def test_task(key):
         return sample_test_task(
@@ -65,25 +63,8 @@ def main() -> None:
             jax.random.split(k_reset, n), env_params
         )
         task = jax.vmap(sampler)(jax.random.split(k_task, n))
-
-        def body(carry, k):
-            obs, state, task, done = carry
-            k_eps, k_rand, k_tie, k_step = jax.random.split(k, 4)
-            suffixes = jax.vmap(remaining_suffixes)(task)
-            q = task_value(trainer.network.apply(params, obs, suffixes), suffixes[..., 0] >= 0)
-            greedy = jnp.argmax(q + 1e-6 * jax.random.uniform(k_tie, q.shape), -1)
-            random = jax.random.randint(k_rand, (n,), 0, env.num_actions)
-            explore = jax.random.uniform(k_eps, (n,)) < epsilon
-            action = jnp.where(explore, random, greedy).astype(jnp.int32)
-            obs, state, _, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(k_step, n), state, action, env_params
-            )
-            task = jax.vmap(progress)(task, info["letter"].astype(jnp.int32))
-            done = done | jax.vmap(satisfied)(task)
-            return (obs, state, task, done), state.position
-
-        init = (obs, state, task, jnp.zeros(n, bool))
-        (_, _, _, done), positions = jax.lax.scan(body, init, jax.random.split(k_run, horizon))
+        done, states = trainer.rollout(params, k_run, obs, state, task, env_params, epsilon)
+        positions = states.position  # [T, n, 2]
         tail = positions[-LOOP_STEPS:]  # [L, n, 2]
         looping = jnp.all(tail == positions[-LOOP_STEPS - 2 : -2], axis=(0, 2))
         still = jnp.all(tail == tail[:1], axis=(0, 2))  # pushing into a wall or locked door

@@ -2,8 +2,10 @@
 
 A level-1 task needs a key when no letter of its paths can be reached from the start without
 passing a locked door (flood fill over the fresh layout). The episodes are fresh layouts (not the
-training pool) and tasks drawn like level-1 training tasks; the policy is greedy in the shield's
-task value, as in the in-loop evaluation. Prints one JSON line.
+training pool) and tasks drawn like level-1 training tasks; the policy is the shield's greedy one
+(``Trainer.rollout``, blocked actions masked when the run's config says so), as in the in-loop
+evaluation. Of the failed key-needing episodes it also gives the shares that ended holding no key
+and that opened a door. Prints one JSON line.
 
 Usage: python experiments/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123]
 """
@@ -23,8 +25,6 @@ from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
 from tljax.envs.grid import flood_fill
-from tljax.logic import progress, remaining_suffixes, satisfied
-from tljax.networks.shield import task_value
 
 
 def needs_key(state: maze.MazeState, task, num_letters: int) -> jax.Array:
@@ -59,24 +59,17 @@ def main() -> None:
     keyed = np.asarray(jax.jit(jax.vmap(needs_key, in_axes=(0, 0, None)), static_argnums=2)(
         state, task, num_letters))  # fmt: skip
 
-    @jax.jit
-    def episodes(obs, state, task, key):
-        def body(carry, k):
-            obs, state, task, done = carry
-            suffixes = jax.vmap(remaining_suffixes)(task)
-            q = task_value(trainer.network.apply(params, obs, suffixes), suffixes[..., 0] >= 0)
-            action = jnp.argmax(q + 1e-6 * jax.random.uniform(k, q.shape), -1).astype(jnp.int32)
-            obs, state, _, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(k, n), state, action, env_params
-            )
-            task = jax.vmap(progress)(task, info["letter"].astype(jnp.int32))
-            return (obs, state, task, done | jax.vmap(satisfied)(task)), None
-
-        init = (obs, state, task, jnp.zeros(n, bool))
-        steps = jax.random.split(key, config.max_episode_steps)
-        return jax.lax.scan(body, init, steps)[0][-1]
-
-    done = np.asarray(episodes(obs, state, task, k_run))
+    rollout = jax.jit(trainer.rollout)
+    done, states = rollout(params, k_run, obs, state, task, env_params)
+    done = np.asarray(done)
+    final = jax.tree.map(lambda x: x[-1], states)
+    held = np.asarray(final.held_keys.any(-1))  # [n] some key picked up by the end
+    doors = maze.door_code(num_letters, 0)
+    opened = np.asarray(  # some door opened (a door cell gone from the map) by the end
+        (state.grid >= doors).sum((1, 2)) > (final.grid >= doors).sum((1, 2))
+    )
+    failed_key = keyed & ~done
+    share = (lambda x: round(float(x[failed_key].mean()), 3) if failed_key.any() else None)
     print(json.dumps({
         "experiment": "maze_key_split", "run_dir": os.path.basename(os.path.normpath(args.run_dir)),
         "level_reached": meta.get("level"), "episodes": n, "seed": args.seed,
@@ -84,6 +77,8 @@ def main() -> None:
         "share_needing_key": round(float(keyed.mean()), 3),
         "success_no_key": round(float(done[~keyed].mean()), 3),
         "success_key": round(float(done[keyed].mean()), 3),
+        "failed_key_tasks_holding_no_key": share(~held),
+        "failed_key_tasks_with_a_door_opened": share(opened),
     }))  # fmt: skip
 
 

@@ -152,6 +152,7 @@ def test_evaluate_shield_cli(trained, tmp_path, capsys):
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
     assert result["level"] == 1 and result["episodes"] == 128
+    assert result["mask_blocked_actions"] is False
     assert 0.0 <= result["success_rate"] <= 1.0
     # The saved shield does better than the first in-loop evaluation (after 50 iterations).
     first = metrics.eval_success[metrics.eval_success >= 0][0]

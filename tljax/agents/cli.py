@@ -4,7 +4,9 @@
 (:func:`tljax.agents.config.default_config`), saving orbax checkpoints, ``log.csv`` and
 ``results.json`` in ``--out`` (default ``runs/letter-shield/``), and prints held-out success per
 level. ``python -m tljax evaluate-shield --checkpoint DIR --env Letter-7x7 --level K --episodes N
---seed S`` prints one JSON line with the greedy success rate on fresh layouts and fresh tasks.
+--seed S`` prints one JSON line with the greedy success rate on fresh layouts and fresh tasks,
+under the saved run's policy (blocked actions masked where its config has ``mask_blocked_actions``;
+the line says which).
 """
 
 from __future__ import annotations
@@ -148,6 +150,7 @@ def evaluate_checkpoint(
         "seed": seed,
         "max_num_paths": max_num_paths or config.max_num_paths,
         "epsilon": epsilon,
+        "mask_blocked_actions": config.mask_blocked_actions,
         "success_rate": round(success, 4),
     }
 

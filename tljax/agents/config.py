@@ -55,6 +55,12 @@ class PretrainConfig:
     loss: str = "bce"
     huber_delta: float = 1.0
     double_dqn: bool = False  # True costs one more forward pass per update
+    # True: an action that cannot move the agent (env.action_mask: into a wall or a locked door)
+    # is never taken, in training, targets and evaluation. No optimal value changes: in these
+    # deterministic worlds such an action has Q* = gamma V*(s) < V*(s) wherever V*(s) > 0. But the
+    # learned greedy policy can no longer stand still, so an online user of the shield must mask
+    # the same way (Trainer.act does). False: all actions, as in the paper.
+    mask_blocked_actions: bool = False
     epsilon_start: float = 1.0
     epsilon_end: float = 0.05
     epsilon_decay_iterations: int = 20000
@@ -193,8 +199,10 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
         # (its extra target pass runs the bigger CNN); plain 4- or 8-step returns were worse.
         # conv_strides (1, 2): level 1 passed at 0.58-0.75M env steps (3 seeds) vs 2.51M with
         # (2, 2) (one seed), at 2.5x the cost per env step; see README "Maze".
+        # mask_blocked_actions: level 1 passed at 0.34M env steps (seed 1) vs 0.69M without, and
+        # greedy failures were mostly standing still against a wall; see README "Maze".
         return PretrainConfig(
             env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
-            n_step=4, conv_strides=(1, 2),
+            n_step=4, conv_strides=(1, 2), mask_blocked_actions=True,
         )  # fmt: skip
     return PretrainConfig(env=env)

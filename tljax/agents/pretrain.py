@@ -217,6 +217,11 @@ class Trainer(NamedTuple):
             length ``level``, with ``min_paths..max_num_paths`` paths (default: the training
             range); ``num_episodes`` and ``max_num_paths`` static. The in-loop evaluation and
             the curriculum use greedy.
+        act: ``(params, key, obs [N, ...], task, epsilon=0.0) -> int32[N]``, the shield's
+            policy: greedy on the task value ``max_paths Q_s``, random with probability
+            ``epsilon``; with ``mask_blocked_actions`` only among the env's ``action_mask``.
+        rollout: ``(params, key, obs, env_state, task, env_params, epsilon=0.0) -> (done
+            bool[N], env_states [T, N, ...])``, ``act`` for ``max_episode_steps`` steps.
         sample_level_task: ``(key, level) -> TaskState`` training task of a level.
     """
 
@@ -228,6 +233,8 @@ class Trainer(NamedTuple):
     make_chunk: Any
     train: Any
     evaluate: Any
+    act: Any
+    rollout: Any
     sample_level_task: Any
 
 
@@ -260,6 +267,11 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
     num_actions = int(env.num_actions)
     n_envs, horizon = config.num_envs, config.max_episode_steps
     multi_step_returns = config.n_step > 1
+    if config.mask_blocked_actions and not hasattr(env, "action_mask"):
+        raise ValueError(
+            f"config field 'mask_blocked_actions' needs an env with action_mask; {config.env!r} "
+            "has none"
+        )
     net = ShieldQNetwork(
         num_actions=num_actions,
         num_letters=num_letters,
@@ -304,10 +316,37 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         path_q = net.apply(params, obs, suffixes)
         return task_value(path_q, suffixes[..., 0] >= 0)
 
-    def greedy(key: jax.Array, q: jax.Array) -> jax.Array:
+    def allowed(obs: jax.Array) -> jax.Array | None:
+        """``bool[..., A]`` actions the policy may take at ``obs``; None: all of them."""
+        if not config.mask_blocked_actions:
+            return None
+        mask = env.action_mask(obs, eval_params)
+        return mask | ~mask.any(axis=-1, keepdims=True)  # a state with no move keeps them all
+
+    def masked(q: jax.Array, mask: jax.Array | None, fill: float) -> jax.Array:
+        return q if mask is None else jnp.where(mask, q, fill)
+
+    def greedy(key: jax.Array, q: jax.Array, mask: jax.Array | None = None) -> jax.Array:
         # Tiny noise breaks ties at random (an untrained net is nearly flat).
         noise = 1e-6 * jax.random.uniform(key, q.shape)
-        return jnp.argmax(q + noise, axis=-1).astype(jnp.int32)
+        return jnp.argmax(masked(q + noise, mask, -jnp.inf), axis=-1).astype(jnp.int32)
+
+    def uniform_action(key: jax.Array, mask: jax.Array | None, count: int) -> jax.Array:
+        """``int32[count]`` random actions, uniform over the allowed ones."""
+        if mask is None:
+            return jax.random.randint(key, (count,), 0, num_actions, jnp.int32)
+        logits = jnp.where(mask, 0.0, -jnp.inf)
+        return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+
+    def act(params, key: jax.Array, obs: jax.Array, task: TaskState,
+            epsilon: float | jax.Array = 0.0) -> jax.Array:
+        """``int32[N]`` greedy actions on the task value, random with probability ``epsilon``."""
+        mask = allowed(obs)
+        action = greedy(key, task_q(params, obs, task), mask)
+        # Own keys (folded from key): epsilon 0 takes exactly the greedy actions.
+        key_eps, key_rand = jax.random.split(jax.random.fold_in(key, 1))
+        explore = jax.random.uniform(key_eps, action.shape) < epsilon
+        return jnp.where(explore, uniform_action(key_rand, mask, action.shape[0]), action)
 
     def init(key: jax.Array) -> TrainState:
         key_net, key_env, key_task, key_next = jax.random.split(key, 4)
@@ -365,10 +404,13 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
 
         def bootstrap_q(obs, pointers):  # [B, P, A] target net (double DQN: online argmax)
             next_suffixes = v_suffixes(TaskState(paths=batch.paths, pointers=pointers))
-            next_q = net.apply(target_params, obs, next_suffixes)
+            mask = allowed(obs)
+            mask = None if mask is None else mask[:, None]  # [B, 1, A]
+            next_q = masked(net.apply(target_params, obs, next_suffixes), mask, 0.0)
             if not config.double_dqn:
                 return next_q
-            best = jnp.argmax(net.apply(params, obs, next_suffixes), axis=-1)
+            online = masked(net.apply(params, obs, next_suffixes), mask, -jnp.inf)
+            best = jnp.argmax(online, axis=-1)
             return jnp.take_along_axis(next_q, best[..., None], axis=-1)
 
         # targets_of(reach_steps [B, P], steps [B], next_q [B, P, A]) -> [B, P]
@@ -416,28 +458,36 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         task = jax.vmap(exact_level_task, in_axes=(0, None, None))(
             jax.random.split(key_task, num_episodes), jnp.asarray(level, jnp.int32), max_num_paths
         )
+        done, _ = rollout(params, key_run, obs, env_state, task, eval_params, epsilon)
+        return done.mean(dtype=jnp.float32)
+
+    def rollout(params, key: jax.Array, obs: jax.Array, env_state: Any, task: TaskState,
+                rollout_params: Any, epsilon: float | jax.Array = 0.0) -> tuple[jax.Array, Any]:
+        """Runs the policy of :func:`act` for ``max_episode_steps`` steps from a batch of
+        ``[N]`` initial observations, env states and tasks (no resets).
+
+        Returns:
+            ``(done bool[N], env_states)``: whether each task was satisfied within the horizon,
+            and the env states after each step, stacked ``[T, N, ...]``.
+        """
+        n = obs.shape[0]
 
         def body(carry, key_t):
             obs, env_state, task, done = carry
             key_act, key_step = jax.random.split(key_t)
-            action = greedy(key_act, task_q(params, obs, task))
-            # Own keys (folded from key_act): epsilon 0 takes exactly the greedy actions.
-            key_eps, key_rand = jax.random.split(jax.random.fold_in(key_act, 1))
-            explore = jax.random.uniform(key_eps, (num_episodes,)) < epsilon
-            random_action = jax.random.randint(key_rand, (num_episodes,), 0, num_actions)
-            action = jnp.where(explore, random_action.astype(jnp.int32), action)
+            action = act(params, key_act, obs, task, epsilon)
             obs, env_state, _, _, _, info = v_step(
-                jax.random.split(key_step, num_episodes), env_state, action, eval_params
+                jax.random.split(key_step, n), env_state, action, rollout_params
             )
             task = v_progress(task, info["letter"].astype(jnp.int32))
             done = done | v_satisfied(task)
-            return (obs, env_state, task, done), None
+            return (obs, env_state, task, done), env_state
 
-        done0 = jnp.zeros((num_episodes,), bool)
-        (_, _, _, done), _ = jax.lax.scan(
-            body, (obs, env_state, task, done0), jax.random.split(key_run, horizon)
+        done0 = jnp.zeros((n,), bool)
+        (_, _, _, done), states = jax.lax.scan(
+            body, (obs, env_state, task, done0), jax.random.split(key, horizon)
         )
-        return done.mean(dtype=jnp.float32)
+        return done, states
 
     def store_her(replay: ReplayState, key: jax.Array, envs: EnvSlots, failed: jax.Array,
                   length: jax.Array) -> ReplayState:
@@ -521,9 +571,10 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         # 1. act
         eps = epsilon_at(state.iteration, config)
         q = task_q(state.params, envs.obs, envs.task)
+        mask = allowed(envs.obs)
         explore = jax.random.uniform(key_eps, (n_envs,)) < eps
-        random_action = jax.random.randint(key_rand, (n_envs,), 0, num_actions, jnp.int32)
-        action = jnp.where(explore, random_action, greedy(key_act, q))
+        random_action = uniform_action(key_rand, mask, n_envs)
+        action = jnp.where(explore, random_action, greedy(key_act, q, mask))
 
         # 2. env step and task progress
         next_obs, env_state, _, _, env_truncated, info = v_step(
@@ -617,7 +668,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             finished=done.sum(dtype=jnp.int32),
             succeeded=success.sum(dtype=jnp.int32),
             epsilon=eps,
-            q_mean=q.max(-1).mean(),
+            q_mean=masked(q, mask, 0.0).max(-1).mean(),
         )
         return state, metrics
 
@@ -662,6 +713,8 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         make_chunk=make_chunk,
         train=train,
         evaluate=evaluate,
+        act=act,
+        rollout=rollout,
         sample_level_task=sample_level_task,
     )
 

@@ -18,8 +18,9 @@ Layout, sampled inside jit with no rejection (every draw is solvable by construc
 * The agent starts in a uniformly random room. Letters, keys and the agent are on distinct cells.
 
 Dynamics: moving into a wall, or into a locked door without its key, leaves the agent in place
-(no letter event). Stepping on a key picks it up (the cell empties). Moving into a door while
-holding its key opens it and moves the agent onto the doorway in the same step; the key stays held.
+(no letter event); :meth:`MazeEnv.action_mask` reads off an observation which moves do not.
+Stepping on a key picks it up (the cell empties). Moving into a door while holding its key opens
+it and moves the agent onto the doorway in the same step; the key stays held.
 Letters stay on the map. Env reward: ``1.0`` on entering the letter ``params.target_letter``, and
 the episode terminates then when ``params.terminate_on_target``; otherwise it is truncated after
 ``params.max_steps`` steps (``truncated`` is False on a terminating step).
@@ -354,6 +355,23 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         planes = one_hot_planes(grid, WALL, self.num_letters + 5)
         held = jnp.broadcast_to(state.held_keys.astype(jnp.uint8), (height, width, NUM_DOORS))
         return jnp.concatenate([planes, held, centre_plane(height, width)], axis=-1)
+
+    def action_mask(self, obs: jax.Array, params: MazeParams) -> jax.Array:
+        """``bool[..., 4]``: the move is not into a wall or a door whose key is not held.
+
+        Exact for both views: the observation shows the four cells around the agent (the centre
+        cell) and the held keys. Every Maze state has at least one such move.
+        """
+        del params
+        n = self.num_letters
+        rows, cols = obs.shape[-3], obs.shape[-2]
+        around = jnp.stack(
+            [obs[..., rows // 2 + dr, cols // 2 + dc, :] for dr, dc in MOVES], axis=-2
+        ).astype(jnp.bool_)  # [..., 4, C]
+        held = obs[..., rows // 2, cols // 2, n + 1 + 2 * NUM_DOORS :][..., None, :NUM_DOORS]
+        door = around[..., n + 1 + NUM_DOORS : n + 1 + 2 * NUM_DOORS]  # [..., 4, 2]
+        locked = (door & ~held.astype(jnp.bool_)).any(axis=-1)
+        return ~(around[..., 0] | locked)
 
     def render(self, state: MazeState, params: MazeParams) -> jax.Array:
         from tljax.envs.rendering import render_maze

@@ -132,6 +132,22 @@ class Environment(abc.ABC, Generic[ParamsT, StateT]):
         state, reward, terminated, truncated, info = self.step_state(key, state, action, params)
         return self.get_obs(state, params), state, reward, terminated, truncated, info
 
+    def action_mask(self, obs: jax.Array, params: ParamsT) -> jax.Array:
+        """Which actions move the agent, read off observations.
+
+        An action that does not move the agent (into a wall, or a locked door) changes nothing
+        but the clock. The base envs have no such action (all True); the Maze overrides this.
+
+        Args:
+            obs: ``uint8[..., H, W, C]`` observations (any leading batch axes).
+            params: env parameters.
+
+        Returns:
+            ``bool[..., num_actions]``.
+        """
+        del params
+        return jnp.ones((*obs.shape[:-3], self.num_actions), jnp.bool_)
+
     def render(self, state: StateT, params: ParamsT) -> jax.Array:
         """A jittable top-down picture ``uint8[H * cell, W * cell, 3]`` (see ``rendering``)."""
         raise NotImplementedError
@@ -165,6 +181,9 @@ class Wrapper(Environment[ParamsT, StateT]):
 
     def get_obs(self, state: StateT, params: ParamsT) -> jax.Array:
         return self.env.get_obs(state, params)
+
+    def action_mask(self, obs: jax.Array, params: ParamsT) -> jax.Array:
+        return self.env.action_mask(obs, params)
 
     def render(self, state: StateT, params: ParamsT) -> jax.Array:
         return self.env.render(state, params)

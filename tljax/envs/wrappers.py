@@ -237,6 +237,9 @@ class TaskWrapper(Wrapper):
     def get_obs(self, state: TaskEnvState, params: TaskParams) -> jax.Array:
         return self.env.get_obs(state.env, params.env)
 
+    def action_mask(self, obs: jax.Array, params: TaskParams) -> jax.Array:
+        return self.env.action_mask(obs, params.env)
+
     def render(self, state: TaskEnvState, params: TaskParams) -> jax.Array:
         return self.env.render(state.env, params.env)
 
