@@ -92,7 +92,8 @@ def test_masked_policy_always_moves(trainer, epsilon):
 
 def test_masked_training_stores_only_allowed_actions(trainer):
     env, params = tljax.envs.make("Maze-11x11")
-    state, metrics = jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(7)), 40)
+    state = jax.jit(trainer.init)(jax.random.key(7))
+    state, metrics = jax.jit(trainer.run, static_argnums=1)(state, 40)
     assert int(state.updates) > 0 and bool(jnp.isfinite(metrics.loss).all())
     items, size = state.replay.items, int(state.replay.size)
     allowed = env.action_mask(items.obs[:size], params)

@@ -363,14 +363,13 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         cell) and the held keys. Every Maze state has at least one such move.
         """
         del params
-        n = self.num_letters
-        rows, cols = obs.shape[-3], obs.shape[-2]
-        around = jnp.stack(
-            [obs[..., rows // 2 + dr, cols // 2 + dc, :] for dr, dc in MOVES], axis=-2
-        ).astype(jnp.bool_)  # [..., 4, C]
-        held = obs[..., rows // 2, cols // 2, n + 1 + 2 * NUM_DOORS :][..., None, :NUM_DOORS]
-        door = around[..., n + 1 + NUM_DOORS : n + 1 + 2 * NUM_DOORS]  # [..., 4, 2]
-        locked = (door & ~held.astype(jnp.bool_)).any(axis=-1)
+        obs = obs.astype(jnp.bool_)
+        rows, cols = obs.shape[-3] // 2, obs.shape[-2] // 2  # the agent's cell
+        around = jnp.stack([obs[..., rows + dr, cols + dc, :] for dr, dc in MOVES], axis=-2)
+        # get_obs's channels: code WALL + k on plane k (wall first, door 1 last), then held keys.
+        door = door_code(self.num_letters, 0) - WALL
+        held = obs[..., None, rows, cols, door + NUM_DOORS : door + 2 * NUM_DOORS]  # [..., 1, 2]
+        locked = (around[..., door : door + NUM_DOORS] & ~held).any(axis=-1)
         return ~(around[..., 0] | locked)
 
     def render(self, state: MazeState, params: MazeParams) -> jax.Array:
