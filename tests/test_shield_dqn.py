@@ -6,7 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tljax.agents.dqn import n_step_target, n_step_window, path_status, reach_target, td_loss
+from tljax.agents.dqn import (
+    bootstrap_q,
+    n_step_target,
+    n_step_window,
+    path_status,
+    reach_target,
+    td_loss,
+)
 from tljax.agents.replay import replay_add, replay_init, replay_sample
 
 
@@ -38,6 +45,24 @@ def test_n_step_target_hand_values():
             target(jnp.int8(completed), jnp.int8(1), next_q, 0.9),
             reach_target(jnp.bool_(completed), next_q, 0.9),
         )
+
+
+def test_bootstrap_skips_blocked_actions():
+    """A blocked action's value never enters the target's max (plain and double DQN)."""
+    target_q = jnp.array([[0.9, 0.2, 0.5, 0.1], [0.3, 0.8, 0.6, 0.7]], jnp.float32)
+    online_q = jnp.array([[0.9, 0.1, 0.3, 0.2], [0.1, 0.9, 0.2, 0.3]], jnp.float32)
+    allowed = jnp.array([[False, True, True, False], [True, False, True, True]])
+    fn = jax.jit(bootstrap_q)
+    plain = fn(target_q, allowed)
+    np.testing.assert_allclose(plain.max(-1), [0.5, 0.7])  # unmasked maxima would be 0.9, 0.8
+    np.testing.assert_allclose(fn(target_q).max(-1), [0.9, 0.8])
+    # Double DQN: the online net's best *allowed* action (2, then 3), valued by the target net.
+    np.testing.assert_allclose(fn(target_q, allowed, online_q)[..., 0], [0.5, 0.7])
+    np.testing.assert_allclose(fn(target_q, None, online_q)[..., 0], [0.9, 0.8])
+    # Broadcast over paths, as in the loss: mask [B, 1, A] against values [B, P, A].
+    per_path = fn(jnp.stack([target_q, target_q[::-1]], 1), allowed[:, None])
+    np.testing.assert_allclose(per_path.max(-1), [[0.5, 0.8], [0.7, 0.9]])
+    np.testing.assert_allclose(n_step_target(jnp.int8(0), jnp.int8(1), plain[0], 0.9), 0.45)
 
 
 def test_n_step_window_hand_values():

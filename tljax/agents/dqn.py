@@ -67,6 +67,32 @@ def n_step_target(
     return jnp.where(reached, reward, bootstrap)
 
 
+def bootstrap_q(
+    target_q: jax.Array, allowed: jax.Array | None = None, online_q: jax.Array | None = None
+) -> jax.Array:
+    """The next-state action values a target's ``max_a'`` runs over.
+
+    Args:
+        target_q: ``float[..., A]`` target-network Q at ``s'``, in [0, 1].
+        allowed: ``bool[..., A]`` (broadcastable) actions the policy may take at ``s'``; a blocked
+            one gets 0, the least value in [0, 1], so it never wins the max. None: all allowed.
+        online_q: ``float[..., A]`` online-network Q at ``s'`` for double DQN: the target network
+            then values the online network's best allowed action. None: plain DQN.
+
+    Returns:
+        ``float[..., A]`` (plain) or ``float[..., 1]`` (double DQN), ready for ``max`` in
+        :func:`n_step_target`.
+    """
+    if allowed is not None:
+        target_q = jnp.where(allowed, target_q, 0.0)
+    if online_q is None:
+        return target_q
+    if allowed is not None:
+        online_q = jnp.where(allowed, online_q, -jnp.inf)
+    best = jnp.argmax(online_q, axis=-1)
+    return jnp.take_along_axis(target_q, best[..., None], axis=-1)
+
+
 def n_step_window(
     pointer_history: jax.Array, lengths: jax.Array, start: jax.Array, end: jax.Array, n: int
 ) -> tuple[jax.Array, jax.Array]:

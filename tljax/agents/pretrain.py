@@ -37,7 +37,7 @@ from flax import struct
 
 from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import held_out, sample_test_task, sample_training_task
-from tljax.agents.dqn import n_step_target, n_step_window, path_status, td_loss
+from tljax.agents.dqn import bootstrap_q, n_step_target, n_step_window, path_status, td_loss
 from tljax.agents.her import relabel_episode
 from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
 from tljax.logic import TaskState, path_lengths, progress, remaining_suffixes, satisfied
@@ -402,16 +402,12 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         q = net.apply(params, batch.obs, suffixes)  # [B, P, A]
         q_taken = jnp.take_along_axis(q, batch.action[:, None, None], axis=-1)[..., 0]  # [B, P]
 
-        def bootstrap_q(obs, pointers):  # [B, P, A] target net (double DQN: online argmax)
+        def next_q_at(obs, pointers):  # [B, P, A] target net (double DQN: [B, P, 1])
             next_suffixes = v_suffixes(TaskState(paths=batch.paths, pointers=pointers))
             mask = allowed(obs)
             mask = None if mask is None else mask[:, None]  # [B, 1, A]
-            next_q = masked(net.apply(target_params, obs, next_suffixes), mask, 0.0)
-            if not config.double_dqn:
-                return next_q
-            online = masked(net.apply(params, obs, next_suffixes), mask, -jnp.inf)
-            best = jnp.argmax(online, axis=-1)
-            return jnp.take_along_axis(next_q, best[..., None], axis=-1)
+            online = net.apply(params, obs, next_suffixes) if config.double_dqn else None
+            return bootstrap_q(net.apply(target_params, obs, next_suffixes), mask, online)
 
         # targets_of(reach_steps [B, P], steps [B], next_q [B, P, A]) -> [B, P]
         targets_of = jax.vmap(
@@ -420,10 +416,10 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         targets = None
         if not multi_step_returns or config.n_step_bound:
             completed_now = (batch.reach_steps == 1).astype(jnp.int8)
-            next_q = bootstrap_q(batch.next_obs, batch.next_pointers)
+            next_q = next_q_at(batch.next_obs, batch.next_pointers)
             targets = targets_of(completed_now, jnp.ones_like(batch.steps), next_q, config.gamma)
         if multi_step_returns:
-            far_q = bootstrap_q(batch.far_obs, batch.far_pointers)
+            far_q = next_q_at(batch.far_obs, batch.far_pointers)
             far = targets_of(batch.reach_steps, batch.steps, far_q, config.gamma)
             targets = far if targets is None else jnp.maximum(targets, far)
         alive, _ = jax.vmap(path_status)(batch.paths, batch.pointers, batch.next_pointers)
