@@ -54,6 +54,12 @@ def test_runner_resume_matches_uninterrupted(tmp_path):
     straight = pretrain(config, str(tmp_path / "a"), progress=False, final_episodes=32)
     pretrain(config.replace(total_iterations=150), str(tmp_path / "b"), progress=False,
              final_episodes=32)  # fmt: skip
+    log_b = tmp_path / "b" / "log.csv"
+    with open(log_b) as f:
+        first_call = list(csv.DictReader(f))
+    with open(log_b, "a", newline="") as f:  # a chunk logged but not checkpointed (a crash)
+        writer = csv.DictWriter(f, fieldnames=list(first_call[-1]))
+        writer.writerow({**first_call[-1], "iteration": 250, "wall_s": 1e6})
     resumed = pretrain(config, str(tmp_path / "b"), resume=True, progress=False,
                        final_episodes=32)  # fmt: skip
     assert straight["iterations"] == resumed["iterations"] == 300
@@ -64,6 +70,9 @@ def test_runner_resume_matches_uninterrupted(tmp_path):
     with open(tmp_path / "b" / "log.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [100, 150, 250, 300]
+    walls = [float(r["wall_s"]) for r in rows]
+    assert walls == sorted(walls) and walls[-1] < 1e6  # summed over calls, the stray row gone
+    assert resumed["train_wall_s"] >= float(first_call[-1]["wall_s"])
     with pytest.raises(ValueError, match="batch_size"):
         pretrain(config.replace(batch_size=16), str(tmp_path / "b"), resume=True, progress=False)
     before = sorted(os.listdir(tmp_path / "b" / "checkpoints"))

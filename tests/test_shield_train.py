@@ -141,6 +141,49 @@ def test_resume_equivalence_and_no_retrace(trainer, chunk, trained, tmp_path):
     assert int(state.level) == int(states[-1].level)
 
 
+def test_branch_init_from(trained, tmp_path):
+    """``init_from`` carries the whole train state over: with the same config the branch ends
+    where the unbroken run does; a changed field is recorded; a shape change is refused."""
+    import csv
+
+    from tljax.agents.runner import CSV_FIELDS, pretrain
+
+    states, _ = trained
+    source = tmp_path / "source"
+    checkpoint.save(str(source / "checkpoints"), states[6], {"config": TINY.to_dict(), "level": 1})
+    with open(source / "log.csv", "w", newline="") as f:  # rows past the checkpoint: dropped
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        for i, w in ((100, 10.0), (200, 20.0), (300, 30.0), (350, 1e6)):
+            writer.writerow({**dict.fromkeys(CSV_FIELDS, 0), "iteration": i, "wall_s": w})
+    same = pretrain(TINY, str(tmp_path / "same"), init_from=str(source), progress=False,
+                    final_episodes=32)  # fmt: skip
+    params, _ = checkpoint.restore_params(str(tmp_path / "same" / "checkpoints"))
+    chex.assert_trees_all_equal(params, jax.tree.map(np.asarray, states[-1].params))
+    assert same["init_from"] == {"dir": str(source), "iteration": 300, "changed_fields": []}
+    with open(tmp_path / "same" / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [100, 200, 300, 350, 400]
+    walls = [float(r["wall_s"]) for r in rows]  # the branch's time goes on from the source's
+    assert walls[:3] == [10.0, 20.0, 30.0] and 30.0 < walls[3] <= walls[4] < 1e5
+
+    slower = pretrain(TINY.replace(learning_rate=1e-4), str(tmp_path / "slower"),
+                      init_from=str(source), progress=False, final_episodes=32)  # fmt: skip
+    assert slower["init_from"]["changed_fields"] == ["learning_rate"]
+    assert slower["iterations"] == 400
+    other, meta = checkpoint.restore_params(str(tmp_path / "slower" / "checkpoints"))
+    assert meta["init_from"]["iteration"] == 300 and meta["config"]["learning_rate"] == 1e-4
+    differs = jax.tree.map(lambda a, b: not np.array_equal(a, b), other, params)
+    assert any(jax.tree.leaves(differs))
+
+    with pytest.raises(ValueError, match="buffer_capacity change the train state's shapes"):
+        pretrain(TINY.replace(buffer_capacity=4096), str(tmp_path / "bigger"),
+                 init_from=str(source), progress=False)  # fmt: skip
+    with pytest.raises(ValueError, match="holds no checkpoint"):
+        pretrain(TINY, str(tmp_path / "none"), init_from=str(tmp_path / "missing"))
+    assert not (tmp_path / "bigger").exists() and not (tmp_path / "none").exists()
+
+
 def test_evaluate_shield_cli(trained, tmp_path, capsys):
     from tljax.__main__ import main
 
@@ -166,6 +209,10 @@ def test_evaluate_shield_cli(trained, tmp_path, capsys):
     assert main(["pretrain", "--config", str(config_file), "--out", str(out)]) == 2
     assert "already holds a run's checkpoints" in capsys.readouterr().err
     assert sorted(os.listdir(out / "checkpoints")) == before
+    branch = ["pretrain", "--config", str(config_file), "--out", str(tmp_path / "branch")]
+    assert main([*branch, "--init-from", str(tmp_path / "none")]) == 2
+    assert "holds no checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "branch").exists()
 
 
 def test_config_validation():

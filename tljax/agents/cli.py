@@ -28,6 +28,9 @@ def register(subparsers) -> None:
                    help="JSON object of PretrainConfig fields over the env's default config")
     p.add_argument("--out", default=None, help="output dir (default runs/<letter|maze>-shield/)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    p.add_argument("--init-from", metavar="DIR", default=None,
+                   help="start from the newest train state of the pretrain run in DIR, under "
+                        "this config (a branch: fields that keep the state's shapes may differ)")
     p.add_argument("--ablation", choices=ABLATIONS, default="none")
     p.add_argument("--minutes", type=float, default=None, help="training wall-clock budget")
     p.add_argument("--total-iterations", type=int, default=None)
@@ -85,7 +88,8 @@ def run_pretrain(args: argparse.Namespace) -> int:
         out = f"{out}-{args.ablation}"
     try:
         results = pretrain(
-            config, out, resume=args.resume, progress=not args.no_progress,
+            config, out, resume=args.resume, init_from=args.init_from,
+            progress=not args.no_progress,
             final_episodes=args.final_episodes,
         )  # fmt: skip
     except ValueError as error:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import time
 from typing import Any
 
@@ -89,11 +90,62 @@ def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainC
     }
 
 
+def _config_diff(config: PretrainConfig, meta: dict[str, Any]) -> list[str]:
+    """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's."""
+    saved = meta.get("config", {})
+    return sorted(
+        k for k, v in config.to_dict().items() if k not in HOST_ONLY_FIELDS and saved.get(k) != v
+    )
+
+
+def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, dict[str, Any]]:
+    """The newest train state of the run in ``source``, restored as ``template`` (the state of
+    ``config``), and a record of the branch point.
+
+    Raises:
+        ValueError: ``source`` holds no checkpoint, or ``config`` changes the train state's
+            structure or shapes (then the state cannot carry over), naming the fields.
+    """
+    src_ckpt = os.path.join(source, "checkpoints")
+    if checkpoint.latest_step(src_ckpt) is None:
+        raise ValueError(f"--init-from: {source} holds no checkpoint")
+    _, meta = checkpoint.restore_params(src_ckpt)
+    changed = _config_diff(config, meta)
+    saved_template = jax.eval_shape(
+        make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
+    )
+    same = jax.tree.structure(saved_template) == jax.tree.structure(template) and all(
+        (a.shape, a.dtype) == (b.shape, b.dtype)
+        for a, b in zip(jax.tree.leaves(saved_template), jax.tree.leaves(template), strict=True)
+    )
+    if not same:
+        raise ValueError(
+            f"--init-from: field(s) {', '.join(changed)} change the train state's shapes, so "
+            f"the state of {source} cannot carry over"
+        )
+    state = checkpoint.restore_state(src_ckpt, template)
+    branch = {"dir": source, "iteration": int(state.iteration), "changed_fields": changed}
+    return state, branch
+
+
+def _trim_log(log_path: str, iteration: int) -> float:
+    """Drops the log rows after ``iteration`` (chunks that ran after the newest checkpoint was
+    written, e.g. before a crash) and returns the training wall-clock of the last row kept."""
+    with open(log_path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
+    with open(log_path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    return float(rows[-1]["wall_s"]) if rows else 0.0
+
+
 def pretrain(
     config: PretrainConfig,
     out_dir: str,
     *,
     resume: bool = False,
+    init_from: str | None = None,
     progress: bool = True,
     final_episodes: int = 500,
 ) -> dict[str, Any]:
@@ -107,7 +159,16 @@ def pretrain(
         config: the run's config.
         out_dir: checkpoint and log directory (``log.csv``, ``results.json``, orbax steps).
         resume: continue from the newest checkpoint in ``out_dir`` (its config must match, but
-            for :data:`HOST_ONLY_FIELDS`; the ``minutes`` budget restarts).
+            for :data:`HOST_ONLY_FIELDS`; the ``minutes`` budget restarts). Log rows after the
+            checkpoint are dropped; ``wall_s`` and ``train_wall_s`` go on from the log's last row
+            (training time summed over calls, compile and evaluation excluded).
+        init_from: a fresh run starts from the newest train state of the run in this dir
+            (params, target, optimiser, replay, envs, keys, counters, level) under ``config``,
+            which may differ from that run's in fields that keep the state's shapes (e.g.
+            ``learning_rate``, ``epsilon_end``, ``target_tau``): a branch, for comparing a change
+            from a common point. The log starts with the source's rows up to that state;
+            ``results.json`` and the checkpoints record ``init_from``. Once ``out_dir`` holds
+            checkpoints, ``resume`` continues the branch and ``init_from`` is not read again.
         progress: show a tqdm bar.
         final_episodes: episodes per level of the final evaluation.
 
@@ -117,7 +178,8 @@ def pretrain(
     Raises:
         ValueError: ``resume`` with a checkpoint whose config differs from ``config``; or a
             fresh run (no ``resume``) into an ``out_dir`` that already holds checkpoints (they
-            would be overwritten), raised before anything is written.
+            would be overwritten), raised before anything is written; ``init_from`` without a
+            checkpoint or with a config that changes the state's shapes.
     """
     from tqdm import tqdm
 
@@ -127,29 +189,34 @@ def pretrain(
             f"{out_dir} already holds a run's checkpoints: pass --resume to continue it, or "
             "choose another --out"
         )
-    os.makedirs(out_dir, exist_ok=True)
     trainer = make_train(config)
     key = jax.random.key(config.seed)
-    if resume and checkpoint.latest_step(ckpt_dir) is not None:
+    template = jax.eval_shape(trainer.init, key)
+    log_path = os.path.join(out_dir, "log.csv")
+    resuming = resume and checkpoint.latest_step(ckpt_dir) is not None
+    branch = None  # where a branched run (init_from) started, kept in its checkpoints
+    if resuming:
         _, meta = checkpoint.restore_params(ckpt_dir)
-        saved = meta.get("config", {})
-        diff = sorted(
-            k for k, v in config.to_dict().items()
-            if k not in HOST_ONLY_FIELDS and saved.get(k) != v
-        )  # fmt: skip
+        diff = _config_diff(config, meta)
         if diff:
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
-        state = checkpoint.restore_state(ckpt_dir, jax.eval_shape(trainer.init, key))
+        state = checkpoint.restore_state(ckpt_dir, template)
+        branch = meta.get("init_from")
+    elif init_from is not None:
+        state, branch = _branch(config, template, init_from)
     else:
         state = jax.jit(trainer.init)(key)
+    os.makedirs(out_dir, exist_ok=True)
+    if branch is not None and not resuming and os.path.exists(os.path.join(init_from, "log.csv")):
+        shutil.copyfile(os.path.join(init_from, "log.csv"), log_path)
+    new_log = not ((resuming or branch is not None) and os.path.exists(log_path))
+    wall_before = 0.0 if new_log else _trim_log(log_path, int(state.iteration))
     k = config.chunk_iterations
     t0 = time.perf_counter()
     chunk = (
         jax.jit(trainer.make_chunk(k), donate_argnums=0).lower(state, jnp.int32(k)).compile()
     )
     compile_s = time.perf_counter() - t0
-    log_path = os.path.join(out_dir, "log.csv")
-    new_log = not (resume and os.path.exists(log_path))
     total = config.total_iterations
     start = time.perf_counter()
     bar = tqdm(
@@ -166,12 +233,13 @@ def pretrain(
             state, metrics = chunk(state, jnp.int32(n))
             jax.block_until_ready(state)
             now = time.perf_counter()
-            row = _chunk_row(metrics, state, now - start, now - c0, config)
+            row = _chunk_row(metrics, state, wall_before + now - start, now - c0, config)
             writer.writerow(row)
             f.flush()
-            checkpoint.save(
-                ckpt_dir, state, {"config": config.to_dict(), "level": int(state.level)}
-            )
+            meta = {"config": config.to_dict(), "level": int(state.level)}
+            if branch is not None:
+                meta["init_from"] = branch
+            checkpoint.save(ckpt_dir, state, meta)
             bar.update(n)
             bar.set_postfix(
                 level=row["level"], eval=f"{float(state.last_eval):.2f}",
@@ -191,13 +259,16 @@ def pretrain(
         "env_steps": int(state.iteration) * config.num_envs,
         "updates": int(state.updates),
         "level": int(state.level),
-        "train_wall_s": round(train_s, 1),
+        "train_wall_s": round(wall_before + train_s, 1),
+        "train_wall_s_this_call": round(train_s, 1),
         "compile_s": round(compile_s, 1),
         "final_episodes": final_episodes,
         "success_per_level": {str(lv): round(s, 4) for lv, s in success.items()},
         "success_per_level_single_path": {str(lv): round(s, 4) for lv, s in single.items()},
         "checkpoint": ckpt_dir,
     }
+    if branch is not None:
+        results["init_from"] = branch
     with open(os.path.join(out_dir, "results.json"), "w") as f:
         json.dump(results, f, indent=2)
     return results
