@@ -4,8 +4,10 @@ A level-1 task needs a key when no letter of its paths can be reached from the s
 passing a locked door (flood fill over the fresh layout). The episodes are fresh layouts (not the
 training pool) and tasks drawn like level-1 training tasks; the policy is the shield's greedy one
 (``Trainer.rollout``, blocked actions masked when the run's config says so), as in the in-loop
-evaluation. Of the failed key-needing episodes it also gives the shares that ended holding no key
-and that opened a door. Prints one JSON line.
+evaluation. Of the failed key-needing episodes it also gives the shares that ended holding no key,
+that opened a door, and that ended next to a locked door or next to a key still on the map (the
+agent's last cell's four neighbours), and the success rate by the task's optimal number of moves
+(breadth-first search over position, held keys and opened doors). Prints one JSON line.
 
 Usage: python experiments/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123]
 """
@@ -13,6 +15,7 @@ Usage: python experiments/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 
@@ -36,6 +39,49 @@ def needs_key(state: maze.MazeState, task, num_letters: int) -> jax.Array:
     present = jnp.stack([jnp.any(reached & (grid == maze.FIRST_LETTER + i))
                          for i in range(num_letters)])  # fmt: skip
     return ~jnp.any((letters >= 0) & present[jnp.maximum(letters, 0)])
+
+
+def optimal_steps(grid: np.ndarray, start: np.ndarray, letters: np.ndarray, num_letters: int):
+    """``int``: fewest moves from ``start`` to entering a cell of one of ``letters`` (-1: none).
+
+    Breadth-first search over (position, held keys, opened doors) with the Maze dynamics: a key is
+    picked up on entering its cell; a locked door opens on entering it with its key.
+    """
+    h, w = grid.shape
+    targets = {maze.FIRST_LETTER + int(i) for i in letters if i >= 0}
+    first_key, first_door = maze.key_code(num_letters, 0), maze.door_code(num_letters, 0)
+    origin = (int(start[0]), int(start[1]), 0, 0)
+    seen, queue = {origin}, collections.deque([(origin, 0)])
+    while queue:
+        (r, c, held, opened), d = queue.popleft()
+        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            nr, nc = (r + dr) % h, (c + dc) % w
+            code = int(grid[nr, nc])
+            if code == maze.WALL:
+                continue
+            if code in targets:
+                return d + 1
+            if first_door <= code < first_door + maze.NUM_DOORS:
+                bit = 1 << (code - first_door)
+                if not (opened | held) & bit:
+                    continue  # locked, key not held
+                nxt = (nr, nc, held, opened | bit)
+            elif first_key <= code < first_key + maze.NUM_DOORS:
+                nxt = (nr, nc, held | 1 << (code - first_key), opened)
+            else:
+                nxt = (nr, nc, held, opened)
+            if nxt not in seen:
+                seen.add(nxt)
+                queue.append((nxt, d + 1))
+    return -1
+
+
+def neighbour_codes(state: maze.MazeState) -> jax.Array:
+    """int32[4]: the cell codes beside the agent (its frame keeps it on the centre cell)."""
+    h, w = state.grid.shape
+    rows = jnp.array([h // 2 - 1, h // 2 + 1, h // 2, h // 2])
+    cols = jnp.array([w // 2, w // 2, w // 2 - 1, w // 2 + 1])
+    return state.grid[rows, cols].astype(jnp.int32)
 
 
 def main() -> None:
@@ -68,6 +114,24 @@ def main() -> None:
     opened = np.asarray(  # some door opened (a door cell gone from the map) by the end
         (state.grid >= doors).sum((1, 2)) > (final.grid >= doors).sum((1, 2))
     )
+    beside = np.asarray(jax.vmap(neighbour_codes)(final))  # [n, 4]
+    keys = maze.key_code(num_letters, 0)
+    by_door = ((beside >= doors) & (beside < doors + maze.NUM_DOORS)).any(-1)
+    by_key = ((beside >= keys) & (beside < keys + maze.NUM_DOORS)).any(-1)
+    grids = np.asarray(jax.vmap(maze.absolute_grid)(state))
+    starts, letters = np.asarray(state.position), np.asarray(task.paths[:, :, 0])
+    dist = np.array([optimal_steps(grids[i], starts[i], letters[i], num_letters)
+                     for i in range(n)])  # fmt: skip
+    def rate(sel):
+        return round(float(done[sel].mean()), 3) if sel.any() else None
+
+    by_distance = {}
+    for lo, hi in ((1, 5), (6, 10), (11, 15), (16, 20), (21, 25), (26, 10**6)):
+        sel = (dist >= lo) & (dist <= hi)
+        by_distance[f"{lo}-{hi}" if hi < 10**6 else f">{lo - 1}"] = {
+            "episodes": int(sel.sum()), "needing_key": int((sel & keyed).sum()),
+            "success_key": rate(sel & keyed), "success_no_key": rate(sel & ~keyed),
+        }  # fmt: skip
     failed_key = keyed & ~done
     share = (lambda x: round(float(x[failed_key].mean()), 3) if failed_key.any() else None)
     print(json.dumps({
@@ -79,6 +143,12 @@ def main() -> None:
         "success_key": round(float(done[keyed].mean()), 3),
         "failed_key_tasks_holding_no_key": share(~held),
         "failed_key_tasks_with_a_door_opened": share(opened),
+        "failed_key_tasks_ending_beside_a_locked_door": share(by_door),
+        "failed_key_tasks_ending_beside_a_key": share(by_key),
+        "optimal_steps_median_key": float(np.median(dist[keyed])) if keyed.any() else None,
+        "optimal_steps_median_no_key": float(np.median(dist[~keyed])) if (~keyed).any() else None,
+        "unsolvable_tasks": int((dist < 0).sum()),
+        "success_by_optimal_steps": by_distance,
     }))  # fmt: skip
 
 
