@@ -201,8 +201,10 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
         # (2, 2) (one seed), at 2.5x the cost per env step; see README "Maze".
         # mask_blocked_actions: level 1 passed at 0.34M env steps (seed 1) vs 0.69M without, and
         # greedy failures were mostly standing still against a wall; see README "Maze".
+        # minutes: seed 1 passed level 5 after 147 min (8.0M env steps) and then plateaued.
         return PretrainConfig(
             env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
-            n_step=4, conv_strides=(1, 2), mask_blocked_actions=True,
+            n_step=4, conv_strides=(1, 2), mask_blocked_actions=True, minutes=150.0,
+            total_iterations=400_000,
         )  # fmt: skip
     return PretrainConfig(env=env)
