@@ -7,7 +7,8 @@ iteration, each with three items:
   optimiser, replay, envs, keys, counters, level), for bit-exact ``--resume``;
 * ``params``: the online network parameters alone, restorable without a template
   (``evaluate-shield`` and the online phase read only this);
-* ``meta``: JSON with the config, the iteration and the level.
+* ``meta``: JSON with the config, the iteration and the level (and, for a run branched with
+  ``--init-from``, where it started).
 
 Typed PRNG keys are stored as their raw ``uint32`` key data and wrapped again on restore.
 """
