@@ -6,23 +6,16 @@ Tiny hand-built cases with known answers; the experiment module is loaded from i
 
 from __future__ import annotations
 
-import importlib.util
-import pathlib
-
+import experiment_scripts
 import numpy as np
 import pytest
 
 from tljax.logic import DFA, MTA, equivalent
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "automaton_learning.py"
-
 
 @pytest.fixture(scope="module")
 def experiment():
-    spec = importlib.util.spec_from_file_location("automaton_learning", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return experiment_scripts.load("automaton_learning")
 
 
 def _all_words(alphabet: str, max_len: int) -> list[str]:

@@ -3,10 +3,9 @@ against the env itself by exhaustive search over action sequences on a hand-buil
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
-import pathlib
 
+import experiment_scripts
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,15 +14,10 @@ from test_envs_maze import ENV, PARAMS, toy_grid, toy_state
 
 from tljax.envs.maze import FIRST_LETTER
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "maze_key_split.py"
-
 
 @pytest.fixture(scope="module")
 def key_split():
-    spec = importlib.util.spec_from_file_location("maze_key_split", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return experiment_scripts.load("maze_key_split")
 
 
 def shortest_by_env(state, letter: int, max_moves: int) -> int:
