@@ -184,6 +184,27 @@ def test_branch_init_from(trained, tmp_path):
     assert not (tmp_path / "bigger").exists() and not (tmp_path / "none").exists()
 
 
+def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
+    """``mixed_learning_rate`` changes nothing before the mixed phase (bit for bit) and, in it,
+    scales one Adam step by ``mixed_learning_rate / learning_rate`` (Adam's moments unchanged)."""
+    states, _ = trained
+    start = states[6]  # past learning_starts
+    ratio = 0.25
+    slower = make_train(TINY.replace(mixed_learning_rate=TINY.learning_rate * ratio))
+    step, step_slower = jax.jit(trainer.step), jax.jit(slower.step)
+    for level in range(1, TINY.top_level + 1):
+        below = start.replace(level=jnp.int32(level))
+        chex.assert_trees_all_equal(step_slower(below)[0], step(below)[0])
+    mixed = start.replace(level=jnp.int32(TINY.top_level + 1))
+    (base, _), (slow, _) = step(mixed), step_slower(mixed)
+    assert int(slow.updates) == int(mixed.updates) + 1
+    chex.assert_trees_all_equal(slow.opt_state, base.opt_state)
+    delta = jax.tree.map(lambda a, b: a - b, base.params, mixed.params)
+    delta_slow = jax.tree.map(lambda a, b: a - b, slow.params, mixed.params)
+    assert max(float(jnp.abs(d).max()) for d in jax.tree.leaves(delta)) > 1e-4
+    chex.assert_trees_all_close(delta_slow, jax.tree.map(lambda d: ratio * d, delta), atol=1e-6)
+
+
 def test_evaluate_shield_cli(trained, tmp_path, capsys):
     from tljax.__main__ import main
 
@@ -233,6 +254,13 @@ def test_config_validation():
     for bad in [(1,), (0, 2), (1.5, 2), (True, 2), "12"]:
         with pytest.raises(ValueError, match="conv_strides"):
             TINY.replace(conv_strides=bad)
+    for bad in (0.0, -1e-4):
+        with pytest.raises(ValueError, match="'mixed_learning_rate' must be positive"):
+            TINY.replace(mixed_learning_rate=bad)
+    with pytest.raises(ValueError, match="'learning_rate' must be positive"):
+        TINY.replace(learning_rate=0.0)
+    with pytest.raises(ValueError, match="'mixed_learning_rate' needs mixed_phase"):
+        TINY.replace(mixed_learning_rate=1e-4, mixed_phase=False)
 
 
 def test_conv_strides_round_trip_through_json(tmp_path):

@@ -45,6 +45,9 @@ class PretrainConfig:
     updates_per_iteration: int = 1
     learning_starts: int = 2048  # env steps (num_envs per iteration) before the first update
     learning_rate: float = 5e-4
+    # The learning rate once the curriculum is in the mixed phase (level top_level + 1); None:
+    # learning_rate throughout. Applied by scaling Adam's step, so the state keeps its shapes.
+    mixed_learning_rate: float | None = None
     max_grad_norm: float = 10.0
     gamma: float = 0.95
     n_step: int = 1  # n-step returns (tljax.agents.dqn); 1 = one-step Q-learning
@@ -137,6 +140,15 @@ class PretrainConfig:
             raise ValueError(
                 f"config field 'buffer_capacity' ({self.buffer_capacity}) is smaller than one "
                 f"iteration's inserts ({inserts})"
+            )
+        for name in ("learning_rate", "mixed_learning_rate"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"config field {name!r} must be positive, got {value}")
+        if self.mixed_learning_rate is not None and not self.mixed_phase:
+            raise ValueError(
+                "config field 'mixed_learning_rate' needs mixed_phase=True (the curriculum never "
+                "reaches the mixed phase without it)"
             )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
