@@ -213,10 +213,12 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
         # (2, 2) (one seed), at 2.5x the cost per env step; see README "Maze".
         # mask_blocked_actions: level 1 passed at 0.34M env steps (seed 1) vs 0.69M without, and
         # greedy failures were mostly standing still against a wall; see README "Maze".
-        # minutes: seed 1 passed level 5 after 147 min (8.0M env steps) and then plateaued.
+        # mixed_learning_rate: seed 1 entered the mixed phase at 251k iterations (8.0M env steps,
+        # 147 min) and then plateaued at 5e-4; at 302.5k iterations (9.68M) 5e-5 and 1e-4 gave
+        # 0.81 and 0.79 at level 5 against 0.69 (levels 1-3 over 0.9); see README "Maze".
         return PretrainConfig(
             env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
-            n_step=4, conv_strides=(1, 2), mask_blocked_actions=True, minutes=150.0,
-            total_iterations=400_000,
+            n_step=4, conv_strides=(1, 2), mask_blocked_actions=True, mixed_learning_rate=5e-5,
+            minutes=200.0, total_iterations=302_500,
         )  # fmt: skip
     return PretrainConfig(env=env)
