@@ -17,7 +17,7 @@ import jax
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import make_train
-from tljax.agents.runner import evaluate_levels
+from tljax.agents.runner import final_evaluation
 
 
 def main() -> None:
@@ -33,17 +33,11 @@ def main() -> None:
     key = jax.random.key(config.seed)
     state = checkpoint.restore_state(directory, jax.eval_shape(trainer.init, key))
     params = state.params if args.params == "online" else state.target_params
-    eval_key = jax.random.fold_in(key, 0xE7A1)  # as in runner.pretrain
-    levels = tuple(range(1, config.top_level + 1))
-    success = evaluate_levels(trainer, params, eval_key, levels, args.episodes)
-    single = evaluate_levels(trainer, params, eval_key, levels, args.episodes, 1)
     print(json.dumps({
         "experiment": "final_eval", "run_dir": os.path.basename(os.path.normpath(args.run_dir)),
         "params": args.params, "iteration": int(state.iteration),
         "env_steps": int(state.iteration) * config.num_envs, "level": int(state.level),
-        "episodes": args.episodes,
-        "success_per_level": {str(k): round(v, 4) for k, v in success.items()},
-        "success_per_level_single_path": {str(k): round(v, 4) for k, v in single.items()},
+        "episodes": args.episodes, **final_evaluation(trainer, params, args.episodes),
     }))  # fmt: skip
 
 

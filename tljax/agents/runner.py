@@ -66,6 +66,25 @@ def evaluate_levels(
     }
 
 
+def final_evaluation(trainer: Trainer, params: Any, episodes: int) -> dict[str, dict[str, float]]:
+    """A run's final evaluation: greedy held-out success at levels ``1..top_level``, on tasks of
+    the training range of paths and on single-path tasks, with a fixed key derived from the seed
+    (so every checkpoint of a seed is scored on the same episodes).
+
+    Returns:
+        ``{"success_per_level": {"1": rate, ...}, "success_per_level_single_path": {...}}``.
+    """
+    config = trainer.config
+    levels = tuple(range(1, config.top_level + 1))
+    key = jax.random.fold_in(jax.random.key(config.seed), 0xE7A1)
+    success = evaluate_levels(trainer, params, key, levels, episodes)
+    single = evaluate_levels(trainer, params, key, levels, episodes, 1)
+    return {
+        "success_per_level": {str(lv): round(s, 4) for lv, s in success.items()},
+        "success_per_level_single_path": {str(lv): round(s, 4) for lv, s in single.items()},
+    }
+
+
 def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainConfig) -> dict:
     m = jax.tree.map(np.asarray, metrics)
     ran = m.level >= 0  # a chunk's skipped tail has level -1
@@ -249,10 +268,6 @@ def pretrain(
                 break
     bar.close()
     train_s = time.perf_counter() - start
-    levels = tuple(range(1, config.top_level + 1))
-    eval_key = jax.random.fold_in(key, 0xE7A1)
-    success = evaluate_levels(trainer, state.params, eval_key, levels, final_episodes)
-    single = evaluate_levels(trainer, state.params, eval_key, levels, final_episodes, 1)
     results = {
         "env": config.env,
         "iterations": int(state.iteration),
@@ -263,8 +278,7 @@ def pretrain(
         "train_wall_s_this_call": round(train_s, 1),
         "compile_s": round(compile_s, 1),
         "final_episodes": final_episodes,
-        "success_per_level": {str(lv): round(s, 4) for lv, s in success.items()},
-        "success_per_level_single_path": {str(lv): round(s, 4) for lv, s in single.items()},
+        **final_evaluation(trainer, state.params, final_episodes),
         "checkpoint": ckpt_dir,
     }
     if branch is not None:
