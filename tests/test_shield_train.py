@@ -203,6 +203,20 @@ def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
     delta_slow = jax.tree.map(lambda a, b: a - b, slow.params, mixed.params)
     assert max(float(jnp.abs(d).max()) for d in jax.tree.leaves(delta)) > 1e-4
     chex.assert_trees_all_close(delta_slow, jax.tree.map(lambda d: ratio * d, delta), atol=1e-6)
+    # From level 2 of TINY's two on instead: level 1 unchanged, level 2 scaled.
+    earlier = TINY.replace(
+        mixed_learning_rate=TINY.learning_rate * ratio, mixed_learning_rate_from_level=2
+    )
+    step_earlier = jax.jit(make_train(earlier).step)
+    below = start.replace(level=jnp.int32(1))
+    chex.assert_trees_all_equal(step_earlier(below)[0], step(below)[0])
+    second = start.replace(level=jnp.int32(2))
+    (base, _), (slow, _) = step(second), step_earlier(second)
+    chex.assert_trees_all_equal(slow.opt_state, base.opt_state)
+    delta = jax.tree.map(lambda a, b: a - b, base.params, second.params)
+    delta_slow = jax.tree.map(lambda a, b: a - b, slow.params, second.params)
+    assert max(float(jnp.abs(d).max()) for d in jax.tree.leaves(delta)) > 1e-4
+    chex.assert_trees_all_close(delta_slow, jax.tree.map(lambda d: ratio * d, delta), atol=1e-6)
 
 
 def test_evaluate_shield_cli(trained, tmp_path, capsys):
@@ -261,6 +275,11 @@ def test_config_validation():
         TINY.replace(learning_rate=0.0)
     with pytest.raises(ValueError, match="'mixed_learning_rate' needs mixed_phase"):
         TINY.replace(mixed_learning_rate=1e-4, mixed_phase=False)
+    with pytest.raises(ValueError, match="'mixed_learning_rate_from_level' needs mixed_learning"):
+        TINY.replace(mixed_learning_rate_from_level=3)
+    for bad in (0, TINY.top_level + 2):
+        with pytest.raises(ValueError, match="'mixed_learning_rate_from_level' must be in"):
+            TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_from_level=bad)
 
 
 def test_conv_strides_round_trip_through_json(tmp_path):

@@ -48,6 +48,8 @@ class PretrainConfig:
     # The learning rate once the curriculum is in the mixed phase (level top_level + 1); None:
     # learning_rate throughout. Applied by scaling Adam's step, so the state keeps its shapes.
     mixed_learning_rate: float | None = None
+    # The first curriculum level at which mixed_learning_rate applies; None: top_level + 1.
+    mixed_learning_rate_from_level: int | None = None
     max_grad_norm: float = 10.0
     gamma: float = 0.95
     n_step: int = 1  # n-step returns (tljax.agents.dqn); 1 = one-step Q-learning
@@ -150,6 +152,17 @@ class PretrainConfig:
                 "config field 'mixed_learning_rate' needs mixed_phase=True (the curriculum never "
                 "reaches the mixed phase without it)"
             )
+        start = self.mixed_learning_rate_from_level
+        if start is not None:
+            if self.mixed_learning_rate is None:
+                raise ValueError(
+                    "config field 'mixed_learning_rate_from_level' needs mixed_learning_rate"
+                )
+            if not 1 <= start <= self.top_level + 1:
+                raise ValueError(
+                    "config field 'mixed_learning_rate_from_level' must be in 1..top_level + 1, "
+                    f"got {start}"
+                )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
 

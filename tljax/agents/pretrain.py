@@ -432,8 +432,10 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         loss, grads = jax.value_and_grad(loss_fn)(state.params, state.target_params, batch)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         if config.mixed_learning_rate is not None:  # Adam's step is linear in its learning rate
-            mixed = state.level > config.top_level
-            ratio = jnp.where(mixed, config.mixed_learning_rate / config.learning_rate, 1.0)
+            start = config.mixed_learning_rate_from_level or config.top_level + 1
+            ratio = jnp.where(
+                state.level >= start, config.mixed_learning_rate / config.learning_rate, 1.0
+            )
             updates = jax.tree.map(lambda u: u * ratio.astype(u.dtype), updates)
         params = optax.apply_updates(state.params, updates)
         target = optax.incremental_update(params, state.target_params, config.target_tau)
