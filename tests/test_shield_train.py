@@ -277,7 +277,7 @@ def test_config_validation():
         TINY.replace(mixed_learning_rate=1e-4, mixed_phase=False)
     with pytest.raises(ValueError, match="'mixed_learning_rate_from_level' needs mixed_learning"):
         TINY.replace(mixed_learning_rate_from_level=3)
-    for bad in (0, TINY.top_level + 2):
+    for bad in (0, TINY.top_level + 2, "2", True):
         with pytest.raises(ValueError, match="'mixed_learning_rate_from_level' must be in"):
             TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_from_level=bad)
 

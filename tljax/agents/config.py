@@ -158,10 +158,14 @@ class PretrainConfig:
                 raise ValueError(
                     "config field 'mixed_learning_rate_from_level' needs mixed_learning_rate"
                 )
-            if not 1 <= start <= self.top_level + 1:
+            if (
+                not isinstance(start, int)
+                or isinstance(start, bool)
+                or not 1 <= start <= self.top_level + 1
+            ):
                 raise ValueError(
                     "config field 'mixed_learning_rate_from_level' must be in 1..top_level + 1, "
-                    f"got {start}"
+                    f"got {start!r}"
                 )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
