@@ -190,33 +190,26 @@ def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
     states, _ = trained
     start = states[6]  # past learning_starts
     ratio = 0.25
-    slower = make_train(TINY.replace(mixed_learning_rate=TINY.learning_rate * ratio))
-    step, step_slower = jax.jit(trainer.step), jax.jit(slower.step)
-    for level in range(1, TINY.top_level + 1):
-        below = start.replace(level=jnp.int32(level))
-        chex.assert_trees_all_equal(step_slower(below)[0], step(below)[0])
-    mixed = start.replace(level=jnp.int32(TINY.top_level + 1))
-    (base, _), (slow, _) = step(mixed), step_slower(mixed)
-    assert int(slow.updates) == int(mixed.updates) + 1
-    chex.assert_trees_all_equal(slow.opt_state, base.opt_state)
-    delta = jax.tree.map(lambda a, b: a - b, base.params, mixed.params)
-    delta_slow = jax.tree.map(lambda a, b: a - b, slow.params, mixed.params)
-    assert max(float(jnp.abs(d).max()) for d in jax.tree.leaves(delta)) > 1e-4
-    chex.assert_trees_all_close(delta_slow, jax.tree.map(lambda d: ratio * d, delta), atol=1e-6)
-    # From level 2 of TINY's two on instead: level 1 unchanged, level 2 scaled.
-    earlier = TINY.replace(
-        mixed_learning_rate=TINY.learning_rate * ratio, mixed_learning_rate_from_level=2
-    )
-    step_earlier = jax.jit(make_train(earlier).step)
-    below = start.replace(level=jnp.int32(1))
-    chex.assert_trees_all_equal(step_earlier(below)[0], step(below)[0])
-    second = start.replace(level=jnp.int32(2))
-    (base, _), (slow, _) = step(second), step_earlier(second)
-    chex.assert_trees_all_equal(slow.opt_state, base.opt_state)
-    delta = jax.tree.map(lambda a, b: a - b, base.params, second.params)
-    delta_slow = jax.tree.map(lambda a, b: a - b, slow.params, second.params)
-    assert max(float(jnp.abs(d).max()) for d in jax.tree.leaves(delta)) > 1e-4
-    chex.assert_trees_all_close(delta_slow, jax.tree.map(lambda d: ratio * d, delta), atol=1e-6)
+    step = jax.jit(trainer.step)
+    # Default: scaled from the mixed phase on; with the field, from level 2 of TINY's two on.
+    for from_level, first_scaled in ((None, TINY.top_level + 1), (2, 2)):
+        config = TINY.replace(
+            mixed_learning_rate=TINY.learning_rate * ratio,
+            mixed_learning_rate_from_level=from_level,
+        )
+        step_slower = jax.jit(make_train(config).step)
+        for level in range(1, first_scaled):
+            below = start.replace(level=jnp.int32(level))
+            chex.assert_trees_all_equal(step_slower(below)[0], step(below)[0])
+        scaled = start.replace(level=jnp.int32(first_scaled))
+        (base, _), (slow, _) = step(scaled), step_slower(scaled)
+        assert int(slow.updates) == int(scaled.updates) + 1
+        chex.assert_trees_all_equal(slow.opt_state, base.opt_state)
+        delta = jax.tree.map(lambda a, b: a - b, base.params, scaled.params)
+        delta_slow = jax.tree.map(lambda a, b: a - b, slow.params, scaled.params)
+        assert max(float(jnp.abs(d).max()) for d in jax.tree.leaves(delta)) > 1e-4
+        expected = jax.tree.map(lambda d: ratio * d, delta)
+        chex.assert_trees_all_close(delta_slow, expected, atol=1e-6)
 
 
 def test_evaluate_shield_cli(trained, tmp_path, capsys):

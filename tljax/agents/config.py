@@ -45,8 +45,9 @@ class PretrainConfig:
     updates_per_iteration: int = 1
     learning_starts: int = 2048  # env steps (num_envs per iteration) before the first update
     learning_rate: float = 5e-4
-    # The learning rate once the curriculum is in the mixed phase (level top_level + 1); None:
-    # learning_rate throughout. Applied by scaling Adam's step, so the state keeps its shapes.
+    # The learning rate once the curriculum is in the mixed phase (level top_level + 1), or from
+    # mixed_learning_rate_from_level on; None: learning_rate throughout. Applied by scaling
+    # Adam's step, so the state keeps its shapes.
     mixed_learning_rate: float | None = None
     # The first curriculum level at which mixed_learning_rate applies; None: top_level + 1.
     mixed_learning_rate_from_level: int | None = None
