@@ -266,8 +266,15 @@ def test_config_validation():
             TINY.replace(mixed_learning_rate=bad)
     with pytest.raises(ValueError, match="'learning_rate' must be positive"):
         TINY.replace(learning_rate=0.0)
-    with pytest.raises(ValueError, match="'mixed_learning_rate' needs mixed_phase"):
-        TINY.replace(mixed_learning_rate=1e-4, mixed_phase=False)
+    for start in (None, TINY.top_level + 1):  # the levels a run without the mixed phase lacks
+        with pytest.raises(ValueError, match="'mixed_learning_rate' needs mixed_phase"):
+            TINY.replace(
+                mixed_learning_rate=1e-4, mixed_phase=False, mixed_learning_rate_from_level=start
+            )
+    no_mixed = TINY.replace(
+        mixed_learning_rate=1e-4, mixed_phase=False, mixed_learning_rate_from_level=TINY.top_level
+    )
+    assert no_mixed.mixed_learning_rate_from_level == TINY.top_level
     with pytest.raises(ValueError, match="'mixed_learning_rate_from_level' needs mixed_learning"):
         TINY.replace(mixed_learning_rate_from_level=3)
     for bad in (0, TINY.top_level + 2, "2", True):

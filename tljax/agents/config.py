@@ -148,11 +148,6 @@ class PretrainConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ValueError(f"config field {name!r} must be positive, got {value}")
-        if self.mixed_learning_rate is not None and not self.mixed_phase:
-            raise ValueError(
-                "config field 'mixed_learning_rate' needs mixed_phase=True (the curriculum never "
-                "reaches the mixed phase without it)"
-            )
         start = self.mixed_learning_rate_from_level
         if start is not None:
             if self.mixed_learning_rate is None:
@@ -168,6 +163,16 @@ class PretrainConfig:
                     "config field 'mixed_learning_rate_from_level' must be in 1..top_level + 1, "
                     f"got {start!r}"
                 )
+        if (
+            self.mixed_learning_rate is not None
+            and not self.mixed_phase
+            and (start is None or start > self.top_level)
+        ):
+            raise ValueError(
+                "config field 'mixed_learning_rate' needs mixed_phase=True or "
+                "mixed_learning_rate_from_level <= top_level (the curriculum never reaches the "
+                "mixed phase without it)"
+            )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
 
