@@ -212,6 +212,33 @@ def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
         chex.assert_trees_all_close(delta_slow, expected, atol=1e-6)
 
 
+def test_mixed_learning_rate_steps_equal_a_branch(trained):
+    """A step ``(i, r)`` of ``mixed_learning_rate_steps`` gives bit for bit the branch that
+    switches ``mixed_learning_rate`` to ``r`` at iteration ``i``, and it changes the run."""
+    states, _ = trained
+    start = states[6]  # past learning_starts
+    rate = TINY.learning_rate
+    first = TINY.replace(mixed_learning_rate=rate / 2, mixed_learning_rate_from_level=1)
+    switch = int(start.iteration) + 3
+    scheduled = first.replace(mixed_learning_rate_steps=[[switch, rate / 8]])  # as JSON gives it
+    steps = {}
+
+    def run(config, state, n):
+        step = steps.setdefault(config, jax.jit(make_train(config).step))
+        for _ in range(n):
+            state, _ = step(state)
+        return state
+
+    branch = run(first.replace(mixed_learning_rate=rate / 8), run(first, start, 3), 3)
+    stepped = run(scheduled, start, 6)
+    assert int(stepped.iteration) == switch + 3
+    chex.assert_trees_all_equal(stepped.params, branch.params)
+    chex.assert_trees_all_equal(stepped.opt_state, branch.opt_state)
+    unstepped = run(first, start, 6)
+    differs = jax.tree.map(lambda a, b: not np.array_equal(a, b), stepped.params, unstepped.params)
+    assert any(jax.tree.leaves(differs))
+
+
 def test_evaluate_shield_cli(trained, tmp_path, capsys):
     from tljax.__main__ import main
 
@@ -282,6 +309,15 @@ def test_config_validation():
             TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_from_level=bad)
 
 
+    with pytest.raises(ValueError, match="'mixed_learning_rate_steps' needs mixed_learning_rate"):
+        TINY.replace(mixed_learning_rate_steps=[[10, 1e-4]])
+    bad_steps = ([[10]], [[10, 0.0]], [[-1, 1e-4]], [[True, 1e-4]], [[10.0, 1e-4]], [[10, "1"]],
+                 [[10, 1e-4], [10, 1e-5]], [[20, 1e-4], [10, 1e-5]], "10")  # fmt: skip
+    for bad in bad_steps:
+        with pytest.raises(ValueError, match="'mixed_learning_rate_steps'"):
+            TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_steps=bad)
+
+
 def test_conv_strides_round_trip_through_json(tmp_path):
     config = TINY.replace(conv_strides=[1, 2])  # JSON hands a list
     assert config.conv_strides == (1, 2)
@@ -290,6 +326,30 @@ def test_conv_strides_round_trip_through_json(tmp_path):
     path = tmp_path / "config.json"
     path.write_text(json.dumps(config.to_dict()))
     assert PretrainConfig.from_json(str(path)) == config
+    steps = [[10, 1], [20, 2e-5]]
+    stepped = TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_steps=steps)
+    assert stepped.mixed_learning_rate_steps == ((10, 1.0), (20, 2e-5))
+    hash(stepped)
+    assert stepped.to_dict()["mixed_learning_rate_steps"] == [[10, 1.0], [20, 2e-5]]
+    path.write_text(json.dumps(stepped.to_dict()))
+    assert PretrainConfig.from_json(str(path)) == stepped
+
+
+def test_config_diff_reads_a_missing_field_as_its_default():
+    """A checkpoint saved before a field existed matches a config that leaves the field at its
+    default, and differs from one that does not (the Maze default's ``mixed_learning_rate``)."""
+    from tljax.agents.config import default_config
+    from tljax.agents.runner import _config_diff
+
+    for config in (TINY, default_config("Maze-11x11")):
+        saved = config.to_dict()
+        assert _config_diff(config, {"config": saved}) == []
+        old = {k: v for k, v in saved.items() if not k.startswith("mixed_learning_rate")}
+        expected = [] if config.mixed_learning_rate is None else ["mixed_learning_rate"]
+        assert _config_diff(config, {"config": old}) == expected
+    stepped = TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_steps=[[10, 1e-5]])
+    old = {k: v for k, v in stepped.to_dict().items() if k != "mixed_learning_rate_steps"}
+    assert _config_diff(stepped, {"config": old}) == ["mixed_learning_rate_steps"]
 
 
 def test_config_file_changes_only_its_fields(tmp_path):

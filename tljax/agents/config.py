@@ -51,6 +51,11 @@ class PretrainConfig:
     mixed_learning_rate: float | None = None
     # The first curriculum level at which mixed_learning_rate applies; None: top_level + 1.
     mixed_learning_rate_from_level: int | None = None
+    # A step schedule of the mixed rate: (iteration, rate) pairs, iterations rising; from each
+    # iteration on (absolute, not counted from the level's start) the rate applied where
+    # mixed_learning_rate does is that rate. So a branch (runner init_from) at iteration i under
+    # mixed_learning_rate r equals the source's config with (i, r) appended, bit for bit.
+    mixed_learning_rate_steps: tuple[tuple[int, float], ...] = ()
     max_grad_norm: float = 10.0
     gamma: float = 0.95
     n_step: int = 1  # n-step returns (tljax.agents.dqn); 1 = one-step Q-learning
@@ -173,8 +178,38 @@ class PretrainConfig:
                 "mixed_learning_rate_from_level <= top_level (the curriculum never reaches the "
                 "mixed phase without it)"
             )
+        object.__setattr__(
+            self, "mixed_learning_rate_steps", self._checked_steps(self.mixed_learning_rate_steps)
+        )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
+
+    def _checked_steps(self, steps: Any) -> tuple[tuple[int, float], ...]:
+        """``mixed_learning_rate_steps`` as a tuple of ``(int, float)`` (JSON gives lists).
+
+        Raises:
+            ValueError: not a sequence of (iteration >= 0, rate > 0) pairs with rising
+                iterations, or steps without mixed_learning_rate.
+        """
+        name = "config field 'mixed_learning_rate_steps'"
+        if not isinstance(steps, (tuple, list)):
+            raise ValueError(f"{name} must be a list of [iteration, rate] pairs, got {steps!r}")
+        if steps and self.mixed_learning_rate is None:
+            raise ValueError(f"{name} needs mixed_learning_rate")
+        checked, last = [], -1
+        for pair in steps:
+            ok = isinstance(pair, (tuple, list)) and len(pair) == 2
+            iteration, rate = pair if ok else (None, None)
+            ok = ok and isinstance(iteration, int) and not isinstance(iteration, bool)
+            ok = ok and isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0
+            if not ok or iteration <= last:
+                raise ValueError(
+                    f"{name} needs [iteration, rate] pairs with iterations >= 0 rising and "
+                    f"rates > 0, got {pair!r}"
+                )
+            checked.append((iteration, float(rate)))
+            last = iteration
+        return tuple(checked)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> PretrainConfig:
@@ -201,8 +236,11 @@ class PretrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Field values as a JSON-ready dict (tuples as lists, as they come back from JSON)."""
-        values = dataclasses.asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+
+        def listed(v):
+            return [listed(x) for x in v] if isinstance(v, tuple) else v
+
+        return {k: listed(v) for k, v in dataclasses.asdict(self).items()}
 
     def replace(self, **changes: Any) -> PretrainConfig:
         """A copy with some fields changed (the original is never mutated)."""

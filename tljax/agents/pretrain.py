@@ -433,9 +433,11 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         if config.mixed_learning_rate is not None:  # Adam's step is linear in its learning rate
             start = config.mixed_learning_rate_from_level or config.top_level + 1
-            ratio = jnp.where(
-                state.level >= start, config.mixed_learning_rate / config.learning_rate, 1.0
-            )
+            mixed = config.mixed_learning_rate / config.learning_rate
+            for from_iteration, rate in config.mixed_learning_rate_steps:
+                later = state.iteration >= from_iteration
+                mixed = jnp.where(later, rate / config.learning_rate, mixed)
+            ratio = jnp.where(state.level >= start, mixed, 1.0)
             updates = jax.tree.map(lambda u: u * ratio.astype(u.dtype), updates)
         params = optax.apply_updates(state.params, updates)
         target = optax.incremental_update(params, state.target_params, config.target_tau)

@@ -110,10 +110,15 @@ def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainC
 
 
 def _config_diff(config: PretrainConfig, meta: dict[str, Any]) -> list[str]:
-    """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's."""
-    saved = meta.get("config", {})
+    """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's.
+
+    A field missing from the saved config is compared as its dataclass default: the run predates
+    the field, and fields are added with defaults that keep the old behaviour (but a default
+    config may set them otherwise, e.g. the Maze ``mixed_learning_rate``, and then differs).
+    """
+    saved = {**PretrainConfig().to_dict(), **meta.get("config", {})}
     return sorted(
-        k for k, v in config.to_dict().items() if k not in HOST_ONLY_FIELDS and saved.get(k) != v
+        k for k, v in config.to_dict().items() if k not in HOST_ONLY_FIELDS and saved[k] != v
     )
 
 
