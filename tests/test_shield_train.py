@@ -307,8 +307,6 @@ def test_config_validation():
     for bad in (0, TINY.top_level + 2, "2", True):
         with pytest.raises(ValueError, match="'mixed_learning_rate_from_level' must be in"):
             TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_from_level=bad)
-
-
     with pytest.raises(ValueError, match="'mixed_learning_rate_steps' needs mixed_learning_rate"):
         TINY.replace(mixed_learning_rate_steps=[[10, 1e-4]])
     bad_steps = ([[10]], [[10, 0.0]], [[-1, 1e-4]], [[True, 1e-4]], [[10.0, 1e-4]], [[10, "1"]],
