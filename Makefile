@@ -22,8 +22,9 @@ $(STAMP_BENCH): $(STAMP_EXP)
 	$(PY) -m pip install -q -e ".[dev,experiments,bench]"
 	touch $@
 
+# --durations: the slowest tests in every log, to keep the default run near 10 minutes on 2 cores.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
