@@ -1,5 +1,6 @@
-"""The Maze diagnosis script's breadth-first search of a task's optimal number of moves, checked
-against the env itself by exhaustive search over action sequences on a hand-built layout."""
+"""The Maze diagnosis scripts' pieces: the breadth-first search of a task's optimal number of
+moves, checked against the env itself by exhaustive search over action sequences on a hand-built
+layout; the letters rebuilt from positions, the behind-a-door test and the cycle period."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ import numpy as np
 import pytest
 from test_envs_maze import ENV, PARAMS, toy_grid, toy_state
 
-from tljax.envs.maze import FIRST_LETTER
+from tljax.envs.maze import FIRST_LETTER, absolute_grid
+from tljax.logic.encoding import TaskState
 
 
 @pytest.fixture(scope="module")
@@ -56,3 +58,59 @@ def test_optimal_steps_matches_the_env(key_split):
     no_key[8, 8] = 0
     assert key_split.optimal_steps(no_key, start, np.array([5, -1]), num_letters) == -1
     assert grid[3, 7] == FIRST_LETTER + 5
+
+
+@pytest.fixture(scope="module")
+def level_failures():
+    return experiment_scripts.load("maze_level_failures")
+
+
+def test_entered_letters_rebuilt_from_positions_match_the_env(level_failures):
+    """The letters rebuilt from the positions of a random walk are the env's ``info["letter"]``."""
+    params = PARAMS.replace(target_letter=jnp.int32(-1))  # never terminates
+    keys = jax.random.split(jax.random.key(3), 4)
+
+    def walk(key):
+        key_reset, key_act = jax.random.split(key)
+        _, state = ENV.reset(key_reset, params)
+
+        def body(s, k):
+            _, s, _, _, _, info = ENV.step(k, s, jax.random.randint(k, (), 0, 4), params)
+            return s, (s.position, info["letter"])
+
+        _, (positions, letters) = jax.lax.scan(body, state, jax.random.split(key_act, 300))
+        rebuilt = level_failures.entered_letters(
+            absolute_grid(state), positions, state.position, int(ENV.num_letters)
+        )
+        return letters, rebuilt
+
+    letters, rebuilt = jax.jit(jax.vmap(walk))(keys)
+    assert (np.asarray(letters) >= 0).sum() > 10  # the walks do enter letters
+    np.testing.assert_array_equal(np.asarray(rebuilt), np.asarray(letters))
+
+
+def test_next_letter_behind_door_on_the_hand_built_layout(level_failures):
+    num_letters = int(ENV.num_letters)
+
+    def behind(rows, pointers=(0, 0), held=(False, False)):
+        paths = np.full((2, 3), -1, np.int8)
+        for i, row in enumerate(rows):
+            paths[i, : len(row)] = row
+        task = TaskState(paths=jnp.asarray(paths), pointers=jnp.asarray(pointers, jnp.int8))
+        state = toy_state((2, 2)).replace(held_keys=jnp.asarray(held))
+        return bool(level_failures.next_letter_behind_door(state, task, num_letters))
+
+    assert behind([[5]])  # f is behind door 0 (and door 1, whose key is behind it)
+    assert not behind([[0]])  # a is in the agent's room
+    assert not behind([[5]], held=(True, False))  # key 0 held: door 0 passable
+    assert not behind([[5], [0]])  # either path will do
+    assert behind([[5], [0]], pointers=(0, 1))  # a's path is finished: only f is next
+    assert not behind([[0, 5]], pointers=(0, 0)) and behind([[0, 5]], pointers=(1, 0))
+
+
+def test_cycle_period(level_failures):
+    still = np.zeros((16, 2), int)
+    two = np.array([[1, 1], [1, 2]] * 8)
+    three = np.array([[1, 1], [1, 2], [2, 2]] * 6)[:16]
+    line = np.stack([np.arange(16), np.zeros(16, int)], -1)
+    assert [level_failures.cycle_period(p) for p in (still, two, three, line)] == [1, 2, 3, 0]

@@ -1,0 +1,167 @@
+"""Maze diagnosis: where a shield's greedy episodes of one level fail.
+
+The episodes are those of the held-out evaluation (fresh layouts, tasks from
+:func:`tljax.agents.curriculum.sample_test_task` whose paths all have length ``--level``, the
+shield's greedy policy through ``Trainer.rollout``), drawn with their own key. It prints one JSON
+line with:
+
+- ``segment_success``: for each j, of the episodes that matched j letters of some path, the share
+  that matched j + 1 (a task's progress is its most advanced path's pointer). Level-k success is
+  their product.
+- ``first_letter_alone_success``: the same episodes (layouts, starts, key) with every path cut
+  to its first letter, and ``first_letter_paired``, how many episodes reached a first letter with
+  the whole task, alone, both or neither: whether the letters after the first change how the
+  shield goes for the first.
+- Of the failed episodes: how far they got (``failed_by_progress``), whether the last 16 steps
+  repeat with a period of 1 (standing still), 2 (moving between two cells) or 3-8
+  (``failed_ending_in_a_cycle``), whether the next letter of every unfinished path is behind a
+  locked door from where the agent ended (flood fill through cells that are not walls and not
+  doors whose key it does not hold: ``failed_next_letter_behind_a_door``), and whether it ended
+  holding a key.
+
+``--any-paths`` draws the paths from all of them, not only the held-out ones (when the run's config
+holds some out), to tell a failure to generalise from one of the task's length.
+
+Usage: python experiments/maze_level_failures.py RUN_DIR [--level 5] [--episodes 1000] [--seed 7]
+       [--any-paths]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tljax.agents import checkpoint
+from tljax.agents.config import PretrainConfig
+from tljax.agents.curriculum import sample_test_task
+from tljax.agents.pretrain import make_env, make_train
+from tljax.envs import maze
+from tljax.envs.grid import flood_fill
+from tljax.logic.encoding import TaskState, progress_trace, valid_mask
+
+TAIL = 16  # steps at the end of a failed episode searched for a cycle
+MAX_PERIOD = 8
+
+
+def entered_letters(grid0: jax.Array, positions: jax.Array, start: jax.Array,
+                    num_letters: int) -> jax.Array:  # fmt: skip
+    """int32[T]: the letter entered at each step (-1: none), as the env's ``info["letter"]``.
+
+    Letters never leave the map, so the initial absolute grid ``grid0`` [H, W] names them;
+    ``positions`` [T, 2] are the agent's cells after each step, ``start`` [2] before the first.
+    """
+    before = jnp.concatenate([start[None], positions[:-1]])
+    moved = jnp.any(positions != before, axis=-1)
+    code = grid0[positions[:, 0], positions[:, 1]].astype(jnp.int32)
+    is_letter = (code >= maze.FIRST_LETTER) & (code < maze.FIRST_LETTER + num_letters)
+    return jnp.where(moved & is_letter, code - maze.FIRST_LETTER, -1)
+
+
+def next_letter_behind_door(final: maze.MazeState, task: TaskState, num_letters: int) -> jax.Array:
+    """bool[]: no unfinished path's next letter is reachable from the agent's last cell without
+    passing a door whose key it does not hold."""
+    grid = maze.absolute_grid(final).astype(jnp.int32)
+    first_door = maze.door_code(num_letters, 0)
+    door = (grid >= first_door) & (grid < first_door + maze.NUM_DOORS)
+    held = final.held_keys[jnp.clip(grid - first_door, 0, maze.NUM_DOORS - 1)]
+    start = jnp.zeros(grid.shape, bool).at[final.position[0], final.position[1]].set(True)
+    reached = flood_fill(start, (grid != maze.WALL) & (~door | held))
+    depth = task.paths.shape[-1]
+    pointers = task.pointers.astype(jnp.int32)
+    nxt = jnp.take_along_axis(task.paths.astype(jnp.int32),
+                              jnp.minimum(pointers, depth - 1)[:, None], axis=1)[:, 0]  # fmt: skip
+    unfinished = valid_mask(task) & (pointers < (task.paths >= 0).sum(-1))
+    present = jnp.stack([jnp.any(reached & (grid == maze.FIRST_LETTER + i))
+                         for i in range(num_letters)])  # fmt: skip
+    return ~jnp.any(unfinished & present[jnp.maximum(nxt, 0)])
+
+
+def cycle_period(positions: np.ndarray) -> int:
+    """Smallest p in 1..MAX_PERIOD with ``positions[t] == positions[t - p]`` over the tail
+    [TAIL, 2]; 0: none."""
+    for p in range(1, MAX_PERIOD + 1):
+        if (positions[p:] == positions[:-p]).all():
+            return p
+    return 0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", help="a pretrain --out dir")
+    parser.add_argument("--level", type=int, default=5)
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--any-paths", action="store_true",
+                        help="tasks of any paths, not only the held-out ones of the run's config")
+    args = parser.parse_args()
+    params, meta = checkpoint.restore_params(os.path.join(args.run_dir, "checkpoints"))
+    config = PretrainConfig.from_dict(meta["config"])
+    if not config.env.startswith("Maze"):
+        raise ValueError(f"the run's env must be a Maze, got {config.env!r}")
+    if not 1 <= args.level <= config.max_depth:
+        raise ValueError(f"--level must be in 1..{config.max_depth}, got {args.level}")
+    trainer = make_train(config.replace(layout_pool_size=0))
+    env, env_params = make_env(config.env, config.max_episode_steps)
+    n, k, num_letters = args.episodes, args.level, int(env.num_letters)
+    k_reset, k_task, k_run = jax.random.split(jax.random.key(args.seed), 3)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), env_params)
+    task = jax.vmap(lambda key: sample_test_task(
+        key, jnp.int32(k), num_letters=num_letters, max_paths=config.max_paths,
+        max_depth=config.max_depth, min_paths=config.min_paths,
+        max_num_paths=config.max_num_paths, held_out_only=config.holdout and not args.any_paths,
+    ))(jax.random.split(k_task, n))  # fmt: skip
+
+    @jax.jit
+    def analyse(params, obs, state, task):
+        done, states = trainer.rollout(params, k_run, obs, state, task, env_params)
+        positions = jnp.swapaxes(states.position, 0, 1)  # [N, T, 2]
+        grid0 = jax.vmap(maze.absolute_grid)(state)
+        letters = jax.vmap(entered_letters, in_axes=(0, 0, 0, None))(
+            grid0, positions, state.position, num_letters)  # fmt: skip
+        end = jax.vmap(progress_trace)(task, letters)
+        best = jnp.max(jnp.where(valid_mask(end), end.pointers.astype(jnp.int32), 0), -1)
+        final = jax.tree.map(lambda x: x[-1], states)
+        behind = jax.vmap(next_letter_behind_door, in_axes=(0, 0, None))(final, end, num_letters)
+        return done, best, behind, final.held_keys.any(-1), positions[:, -TAIL:]
+
+    done, best, behind, held, tails = map(np.asarray, analyse(params, obs, state, task))
+    # The same episodes with each path cut to its first letter (the same shapes: no recompile).
+    alone = np.asarray(analyse(params, obs, state, task.replace(
+        paths=task.paths.at[:, :, 1:].set(-1)))[0])  # fmt: skip
+    if not (best[done] == k).all():
+        raise RuntimeError("the letters rebuilt from the positions disagree with the rollout")
+    failed, first = ~done, best >= 1
+    periods = np.array([cycle_period(t) for t in tails[failed]])
+    reached = [(best >= j).sum() for j in range(k + 1)]
+    share = (lambda x: round(float(x.mean()), 3) if x.size else None)
+    print(json.dumps({
+        "experiment": "maze_level_failures",
+        "run_dir": os.path.basename(os.path.normpath(args.run_dir)),
+        "iteration": meta.get("iteration"), "level": k, "episodes": n, "seed": args.seed,
+        "held_out_paths": config.holdout and not args.any_paths,
+        "success": round(float(done.mean()), 3),
+        "segment_success": [round(float(reached[j + 1] / reached[j]), 3) if reached[j] else None
+                            for j in range(k)],  # fmt: skip
+        "first_letter_alone_success": round(float(alone.mean()), 3),
+        "first_letter_paired": {  # episodes: first letter reached with the whole task / alone
+            "both": int((first & alone).sum()), "whole_task_only": int((first & ~alone).sum()),
+            "alone_only": int((~first & alone).sum()), "neither": int((~first & ~alone).sum()),
+        },
+        "failed": int(failed.sum()),
+        "failed_by_progress": {str(j): int((best[failed] == j).sum()) for j in range(k)},
+        "failed_ending_in_a_cycle": {
+            "period_1": share(periods == 1), "period_2": share(periods == 2),
+            "period_3_to_8": share(periods >= 3), "none": share(periods == 0),
+        },
+        "failed_next_letter_behind_a_door": share(behind[failed]),
+        "failed_holding_a_key": share(held[failed]),
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
