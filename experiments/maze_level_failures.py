@@ -12,6 +12,12 @@ line with:
   to its first letter, and ``first_letter_paired``, how many episodes reached a first letter with
   the whole task, alone, both or neither: whether the letters after the first change how the
   shield goes for the first.
+- ``start_state_values``: on the first ``--value-episodes`` episodes, whole and cut to the first
+  letter, at the start state: the true fewest moves d* to satisfy the task (breadth-first search
+  over position, held keys, opened doors and path pointers, :func:`steps_to_satisfy`), whether
+  the greedy move is an optimal one, and the error of the shield's value in log space, log max_a
+  Q - log gamma^(d* - 1) (the true value, with reward 1 on the satisfying move), binned by d*.
+  One move costs log gamma (-0.051 at gamma 0.95) in it.
 - Of the failed episodes: how far they got (``failed_by_progress``), whether the last 16 steps
   repeat with a period of 1 (standing still), 2 (moving between two cells) or 3-8
   (``failed_ending_in_a_cycle``), whether the next letter of every unfinished path is behind a
@@ -29,6 +35,7 @@ Usage: python experiments/maze_level_failures.py RUN_DIR [--level 5] [--episodes
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 
@@ -42,7 +49,9 @@ from tljax.agents.curriculum import sample_test_task
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
 from tljax.envs.grid import flood_fill
-from tljax.logic.encoding import TaskState, progress_trace, valid_mask
+from tljax.envs.types import MOVES
+from tljax.logic.encoding import TaskState, progress_trace, remaining_suffixes, valid_mask
+from tljax.networks.shield import task_value
 
 TAIL = 16  # steps at the end of a failed episode searched for a cycle
 MAX_PERIOD = 8
@@ -81,6 +90,75 @@ def next_letter_behind_door(final: maze.MazeState, task: TaskState, num_letters:
     return ~jnp.any(unfinished & present[jnp.maximum(nxt, 0)])
 
 
+def move(grid: np.ndarray, node: tuple, offset: tuple[int, int], paths: list[tuple[int, ...]],
+         num_letters: int) -> tuple | None:  # fmt: skip
+    """The Maze dynamics on a search node ``(row, col, held keys, opened doors, pointers)`` (bit
+    sets; one pointer per path): the node after one move, None where it leaves the agent in place
+    (a wall, a locked door without its key). A key is picked up, a door opened, and a letter
+    advances each path expecting it, on entering the cell."""
+    r, c, held, opened, pointers = node
+    h, w = grid.shape
+    nr, nc = (r + offset[0]) % h, (c + offset[1]) % w
+    code = int(grid[nr, nc])
+    first_key, first_door = maze.key_code(num_letters, 0), maze.door_code(num_letters, 0)
+    if code == maze.WALL:
+        return None
+    if first_door <= code < first_door + maze.NUM_DOORS:
+        bit = 1 << (code - first_door)
+        if not (opened | held) & bit:
+            return None
+        opened |= bit
+    elif first_key <= code < first_key + maze.NUM_DOORS:
+        held |= 1 << (code - first_key)
+    elif maze.FIRST_LETTER <= code < maze.FIRST_LETTER + num_letters:
+        letter = code - maze.FIRST_LETTER
+        pointers = tuple(i + (i < len(path) and path[i] == letter)
+                         for i, path in zip(pointers, paths, strict=True))  # fmt: skip
+    return nr, nc, held, opened, pointers
+
+
+def steps_to_satisfy(grid: np.ndarray, node: tuple, paths: list[tuple[int, ...]],
+                     num_letters: int) -> int:  # fmt: skip
+    """Fewest moves from a search node (see :func:`move`) until some path is matched to its end
+    (0: already; -1: never), by breadth-first search over the nodes."""
+    def finished(n):
+        return any(i == len(path) for i, path in zip(n[4], paths, strict=True))
+
+    if finished(node):
+        return 0
+    seen, queue = {node}, collections.deque([(node, 0)])
+    while queue:
+        current, d = queue.popleft()
+        for offset in MOVES:
+            nxt = move(grid, current, offset, paths, num_letters)
+            if nxt is None or nxt in seen:
+                continue
+            if finished(nxt):
+                return d + 1
+            seen.add(nxt)
+            queue.append((nxt, d + 1))
+    return -1
+
+
+def start_value_errors(
+    q: np.ndarray, grid: np.ndarray, start: np.ndarray, paths: list, gamma: float, num_letters: int
+) -> tuple[int, bool, float] | None:
+    """At an episode's start: ``(d*, the greedy move is optimal, log max_a Q - log gamma^(d* -
+    1))`` with ``d*`` the fewest moves to satisfy the task and ``q`` [A] the shield's task values;
+    the true value of a move is gamma^(moves left after it). None: unsolvable."""
+    node = (int(start[0]), int(start[1]), 0, 0, (0,) * len(paths))
+    left = np.full(len(MOVES), -1)
+    for a, offset in enumerate(MOVES):
+        nxt = move(grid, node, offset, paths, num_letters)
+        if nxt is not None:
+            left[a] = steps_to_satisfy(grid, nxt, paths, num_letters)
+    if (left < 0).all():
+        return None
+    best = left[left >= 0].min()
+    greedy = int(np.argmax(np.where(left >= 0, q, -np.inf)))
+    return int(best) + 1, bool(left[greedy] == best), float(np.log(q.max()) - best * np.log(gamma))
+
+
 def cycle_period(positions: np.ndarray) -> int:
     """Smallest p in 1..MAX_PERIOD with ``positions[t] == positions[t - p]`` over the tail
     [TAIL, 2]; 0: none."""
@@ -96,6 +174,8 @@ def main() -> None:
     parser.add_argument("--level", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--value-episodes", type=int, default=300,
+                        help="of the episodes, how many get the start-state value check")
     parser.add_argument("--any-paths", action="store_true",
                         help="tasks of any paths, not only the held-out ones of the run's config")
     args = parser.parse_args()
@@ -131,11 +211,42 @@ def main() -> None:
 
     done, best, behind, held, tails = map(np.asarray, analyse(params, obs, state, task))
     # The same episodes with each path cut to its first letter (the same shapes: no recompile).
-    alone = np.asarray(analyse(params, obs, state, task.replace(
-        paths=task.paths.at[:, :, 1:].set(-1)))[0])  # fmt: skip
+    first_letters = task.replace(paths=task.paths.at[:, :, 1:].set(-1))
+    alone = np.asarray(analyse(params, obs, state, first_letters)[0])
     if not (best[done] == k).all():
         raise RuntimeError("the letters rebuilt from the positions disagree with the rollout")
     failed, first = ~done, best >= 1
+
+    @jax.jit
+    def start_q(params, obs, task):  # [N, A] the shield's task values, as Trainer.act sees them
+        suffixes = jax.vmap(remaining_suffixes)(task)
+        return task_value(trainer.network.apply(params, obs, suffixes), suffixes[..., 0] >= 0)
+
+    grids = np.asarray(jax.vmap(maze.absolute_grid)(state))
+    starts = np.asarray(state.position)
+    value_checks = {}
+    for name, tasks in (("whole_task", task), ("first_letter_alone", first_letters)):
+        q, rows = np.asarray(start_q(params, obs, tasks)), []
+        for i in range(min(args.value_episodes, n)):
+            paths = [tuple(int(x) for x in row if x >= 0) for row in np.asarray(tasks.paths[i])
+                     if row[0] >= 0]  # fmt: skip
+            row = start_value_errors(q[i], grids[i], starts[i], paths, config.gamma, num_letters)
+            if row is not None:
+                rows.append(row)
+        rows = np.array(rows)
+        bins = {}
+        for lo, hi in ((1, 10), (11, 20), (21, 30), (31, 45), (46, 10**6)):
+            sel = (rows[:, 0] >= lo) & (rows[:, 0] <= hi)
+            if sel.any():
+                bins[f"{lo}-{hi}" if hi < 10**6 else f">{lo - 1}"] = {
+                    "episodes": int(sel.sum()),
+                    "greedy_not_optimal": round(float(1 - rows[sel, 1].mean()), 3),
+                    "log_value_error_mean": round(float(rows[sel, 2].mean()), 3),
+                    "log_value_error_sd": round(float(rows[sel, 2].std()), 3),
+                }  # fmt: skip
+        value_checks[name] = {"episodes": len(rows),
+                              "greedy_not_optimal": round(float(1 - rows[:, 1].mean()), 3),
+                              "by_optimal_moves": bins}  # fmt: skip
     periods = np.array([cycle_period(t) for t in tails[failed]])
     reached = [(best >= j).sum() for j in range(k + 1)]
     share = (lambda x: round(float(x.mean()), 3) if x.size else None)
@@ -160,6 +271,7 @@ def main() -> None:
         },
         "failed_next_letter_behind_a_door": share(behind[failed]),
         "failed_holding_a_key": share(held[failed]),
+        "start_state_values": value_checks,
     }))  # fmt: skip
 
 

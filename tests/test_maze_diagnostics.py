@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_envs_maze import ENV, PARAMS, toy_grid, toy_state
+from test_envs_maze import ENV, PARAMS, run, toy_grid, toy_state
 
 from tljax.envs.maze import FIRST_LETTER, absolute_grid
 from tljax.logic.encoding import TaskState
@@ -114,3 +114,30 @@ def test_cycle_period(level_failures):
     three = np.array([[1, 1], [1, 2], [2, 2]] * 6)[:16]
     line = np.stack([np.arange(16), np.zeros(16, int)], -1)
     assert [level_failures.cycle_period(p) for p in (still, two, three, line)] == [1, 2, 3, 0]
+
+
+def test_steps_to_satisfy_follows_the_env_on_the_hand_built_layout(level_failures, key_split):
+    grid, num_letters = toy_grid(), int(ENV.num_letters)
+    for start in ((2, 2), (1, 3), (3, 3), (7, 7), (8, 2)):
+        node = (*start, 0, 0, (0,))
+        for letter in (0, 5):
+            assert level_failures.steps_to_satisfy(grid, node, [(letter,)], num_letters) == (
+                key_split.optimal_steps(grid, np.array(start), np.array([letter]), num_letters)
+            )  # the single-letter search, checked against the env by exhaustive search above
+    # a then f: a, key 0 and door 0 on the way, 10 moves; the env agrees on one such sequence.
+    node = (2, 2, 0, 0, (0,))
+    assert level_failures.steps_to_satisfy(grid, node, [(0, 5)], num_letters) == 10
+    _, events = run(toy_state((2, 2)), [0, 2, 3, 3, 3, 1, 3, 3, 3, 1])
+    assert [e[0] for e in events].index(0) == 1 and events[-1][0] == 5 and events[-1][3]
+    assert level_failures.steps_to_satisfy(grid, (1, 1, 1, 0, (1,)), [(0, 5)], num_letters) == 8
+    assert level_failures.steps_to_satisfy(grid, (3, 7, 1, 1, (2,)), [(0, 5)], num_letters) == 0
+    assert level_failures.steps_to_satisfy(grid, node, [(3,)], num_letters) == -1  # no letter d
+    # Up and left are optimal first moves (10 moves in all), right is not (12).
+    gamma = 0.95
+    q = np.array([gamma**9, 0.0, 0.5 * gamma**9, 0.1])
+    got = level_failures.start_value_errors(q, grid, np.array([2, 2]), [(0, 5)], gamma, num_letters)
+    assert got[:2] == (10, True) and abs(got[2]) < 1e-9
+    q = np.array([gamma**9, 0.0, gamma**9, gamma**8])
+    got = level_failures.start_value_errors(q, grid, np.array([2, 2]), [(0, 5)], gamma, num_letters)
+    assert got[:2] == (10, False) and np.isclose(got[2], np.log(gamma**-1))
+    assert level_failures.steps_to_satisfy(grid, (2, 3, 0, 0, (0,)), [(0, 5)], num_letters) == 11
