@@ -29,7 +29,7 @@ line with:
 holds some out), to tell a failure to generalise from one of the task's length.
 
 Usage: python experiments/maze_level_failures.py RUN_DIR [--level 5] [--episodes 1000] [--seed 7]
-       [--any-paths]
+       [--value-episodes 300] [--any-paths]
 """
 
 from __future__ import annotations
