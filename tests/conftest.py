@@ -2,8 +2,9 @@
 
 Most of the suite's time is XLA compiling the tiny training configs, and their programs then
 run for well under a second. LLVM's optimisation level 0 halves the compile time of a training
-step (about 30 s to 15 s on 2 cores) and at most doubles its run time. It changes no
-floating-point semantics (no fast math either way). Set before any test module imports jax;
+step (29.7 s to 14.8 s on 2 cores, beside a training run) and about doubles its run time; the
+default suite went from 621 s to 436 s on a fresh clone. It changes no floating-point semantics
+(no fast math either way). Set before any test module imports jax;
 an ``XLA_FLAGS`` already set by the caller is kept and extended.
 """
 
