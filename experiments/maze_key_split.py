@@ -15,65 +15,26 @@ Usage: python experiments/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from maze_search import next_letter_behind_door, steps_to_satisfy  # experiments/
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
-from tljax.envs.grid import flood_fill
-
-
-def needs_key(state: maze.MazeState, task, num_letters: int) -> jax.Array:
-    """bool[]: no letter of the task's paths is reachable from the start without a door."""
-    grid = maze.absolute_grid(state).astype(jnp.int32)
-    start = jnp.zeros(grid.shape, bool).at[state.position[0], state.position[1]].set(True)
-    reached = flood_fill(start, (grid != maze.WALL) & (grid < maze.door_code(num_letters, 0)))
-    letters = task.paths[:, 0].astype(jnp.int32)
-    present = jnp.stack([jnp.any(reached & (grid == maze.FIRST_LETTER + i))
-                         for i in range(num_letters)])  # fmt: skip
-    return ~jnp.any((letters >= 0) & present[jnp.maximum(letters, 0)])
 
 
 def optimal_steps(grid: np.ndarray, start: np.ndarray, letters: np.ndarray, num_letters: int):
-    """``int``: fewest moves from ``start`` to entering a cell of one of ``letters`` (-1: none).
-
-    Breadth-first search over (position, held keys, opened doors) with the Maze dynamics: a key is
-    picked up on entering its cell; a locked door opens on entering it with its key.
-    """
-    h, w = grid.shape
-    targets = {maze.FIRST_LETTER + int(i) for i in letters if i >= 0}
-    first_key, first_door = maze.key_code(num_letters, 0), maze.door_code(num_letters, 0)
-    origin = (int(start[0]), int(start[1]), 0, 0)
-    seen, queue = {origin}, collections.deque([(origin, 0)])
-    while queue:
-        (r, c, held, opened), d = queue.popleft()
-        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            nr, nc = (r + dr) % h, (c + dc) % w
-            code = int(grid[nr, nc])
-            if code == maze.WALL:
-                continue
-            if code in targets:
-                return d + 1
-            if first_door <= code < first_door + maze.NUM_DOORS:
-                bit = 1 << (code - first_door)
-                if not (opened | held) & bit:
-                    continue  # locked, key not held
-                nxt = (nr, nc, held, opened | bit)
-            elif first_key <= code < first_key + maze.NUM_DOORS:
-                nxt = (nr, nc, held | 1 << (code - first_key), opened)
-            else:
-                nxt = (nr, nc, held, opened)
-            if nxt not in seen:
-                seen.add(nxt)
-                queue.append((nxt, d + 1))
-    return -1
+    """``int``: fewest moves from ``start`` to entering a cell of one of ``letters`` (-1: none),
+    with the Maze dynamics (:func:`maze_search.steps_to_satisfy` over one-letter paths)."""
+    paths = [(int(i),) for i in letters if i >= 0]
+    node = (int(start[0]), int(start[1]), 0, 0, (0,) * len(paths))
+    return steps_to_satisfy(grid, node, paths, num_letters)
 
 
 def neighbour_codes(state: maze.MazeState) -> jax.Array:
@@ -102,8 +63,8 @@ def main() -> None:
     task = jax.vmap(trainer.sample_level_task, in_axes=(0, None))(
         jax.random.split(k_task, n), jnp.int32(1)
     )
-    keyed = np.asarray(jax.jit(jax.vmap(needs_key, in_axes=(0, 0, None)), static_argnums=2)(
-        state, task, num_letters))  # fmt: skip
+    behind = jax.vmap(next_letter_behind_door, in_axes=(0, 0, None))  # fresh: no key, no letter
+    keyed = np.asarray(jax.jit(behind, static_argnums=2)(state, task, num_letters))
 
     rollout = jax.jit(trainer.rollout)
     done, states = rollout(params, k_run, obs, state, task, env_params)

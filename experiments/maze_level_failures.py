@@ -14,9 +14,10 @@ line with:
   shield goes for the first.
 - ``start_state_values``: on the first ``--value-episodes`` episodes, whole and cut to the first
   letter, at the start state: the true fewest moves d* to satisfy the task (breadth-first search
-  over position, held keys, opened doors and path pointers, :func:`steps_to_satisfy`), whether
-  the greedy move is an optimal one, and the error of the shield's value in log space, log max_a
-  Q - log gamma^(d* - 1) (the true value, with reward 1 on the satisfying move), binned by d*.
+  over position, held keys, opened doors and path pointers, ``maze_search.steps_to_satisfy``),
+  whether the greedy move is an optimal one, and the error of the shield's value in log space,
+  log max_a Q - log gamma^(d* - 1) (the true value, with reward 1 on the satisfying move), binned
+  by d*.
   One move costs log gamma (-0.051 at gamma 0.95) in it.
 - Of the failed episodes: how far they got (``failed_by_progress``), whether the last 16 steps
   repeat with a period of 1 (standing still), 2 (moving between two cells) or 3-8
@@ -35,23 +36,21 @@ Usage: python experiments/maze_level_failures.py RUN_DIR [--level 5] [--episodes
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from maze_search import move, next_letter_behind_door, steps_to_satisfy  # experiments/
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import sample_test_task
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
-from tljax.envs.grid import flood_fill
 from tljax.envs.types import MOVES
-from tljax.logic.encoding import TaskState, progress_trace, remaining_suffixes, valid_mask
-from tljax.networks.shield import task_value
+from tljax.logic.encoding import progress_trace, valid_mask
 
 TAIL = 16  # steps at the end of a failed episode searched for a cycle
 MAX_PERIOD = 8
@@ -69,75 +68,6 @@ def entered_letters(grid0: jax.Array, positions: jax.Array, start: jax.Array,
     code = grid0[positions[:, 0], positions[:, 1]].astype(jnp.int32)
     is_letter = (code >= maze.FIRST_LETTER) & (code < maze.FIRST_LETTER + num_letters)
     return jnp.where(moved & is_letter, code - maze.FIRST_LETTER, -1)
-
-
-def next_letter_behind_door(final: maze.MazeState, task: TaskState, num_letters: int) -> jax.Array:
-    """bool[]: no unfinished path's next letter is reachable from the agent's last cell without
-    passing a door whose key it does not hold."""
-    grid = maze.absolute_grid(final).astype(jnp.int32)
-    first_door = maze.door_code(num_letters, 0)
-    door = (grid >= first_door) & (grid < first_door + maze.NUM_DOORS)
-    held = final.held_keys[jnp.clip(grid - first_door, 0, maze.NUM_DOORS - 1)]
-    start = jnp.zeros(grid.shape, bool).at[final.position[0], final.position[1]].set(True)
-    reached = flood_fill(start, (grid != maze.WALL) & (~door | held))
-    depth = task.paths.shape[-1]
-    pointers = task.pointers.astype(jnp.int32)
-    nxt = jnp.take_along_axis(task.paths.astype(jnp.int32),
-                              jnp.minimum(pointers, depth - 1)[:, None], axis=1)[:, 0]  # fmt: skip
-    unfinished = valid_mask(task) & (pointers < (task.paths >= 0).sum(-1))
-    present = jnp.stack([jnp.any(reached & (grid == maze.FIRST_LETTER + i))
-                         for i in range(num_letters)])  # fmt: skip
-    return ~jnp.any(unfinished & present[jnp.maximum(nxt, 0)])
-
-
-def move(grid: np.ndarray, node: tuple, offset: tuple[int, int], paths: list[tuple[int, ...]],
-         num_letters: int) -> tuple | None:  # fmt: skip
-    """The Maze dynamics on a search node ``(row, col, held keys, opened doors, pointers)`` (bit
-    sets; one pointer per path): the node after one move, None where it leaves the agent in place
-    (a wall, a locked door without its key). A key is picked up, a door opened, and a letter
-    advances each path expecting it, on entering the cell."""
-    r, c, held, opened, pointers = node
-    h, w = grid.shape
-    nr, nc = (r + offset[0]) % h, (c + offset[1]) % w
-    code = int(grid[nr, nc])
-    first_key, first_door = maze.key_code(num_letters, 0), maze.door_code(num_letters, 0)
-    if code == maze.WALL:
-        return None
-    if first_door <= code < first_door + maze.NUM_DOORS:
-        bit = 1 << (code - first_door)
-        if not (opened | held) & bit:
-            return None
-        opened |= bit
-    elif first_key <= code < first_key + maze.NUM_DOORS:
-        held |= 1 << (code - first_key)
-    elif maze.FIRST_LETTER <= code < maze.FIRST_LETTER + num_letters:
-        letter = code - maze.FIRST_LETTER
-        pointers = tuple(i + (i < len(path) and path[i] == letter)
-                         for i, path in zip(pointers, paths, strict=True))  # fmt: skip
-    return nr, nc, held, opened, pointers
-
-
-def steps_to_satisfy(grid: np.ndarray, node: tuple, paths: list[tuple[int, ...]],
-                     num_letters: int) -> int:  # fmt: skip
-    """Fewest moves from a search node (see :func:`move`) until some path is matched to its end
-    (0: already; -1: never), by breadth-first search over the nodes."""
-    def finished(n):
-        return any(i == len(path) for i, path in zip(n[4], paths, strict=True))
-
-    if finished(node):
-        return 0
-    seen, queue = {node}, collections.deque([(node, 0)])
-    while queue:
-        current, d = queue.popleft()
-        for offset in MOVES:
-            nxt = move(grid, current, offset, paths, num_letters)
-            if nxt is None or nxt in seen:
-                continue
-            if finished(nxt):
-                return d + 1
-            seen.add(nxt)
-            queue.append((nxt, d + 1))
-    return -1
 
 
 def start_value_errors(
@@ -217,11 +147,7 @@ def main() -> None:
         raise RuntimeError("the letters rebuilt from the positions disagree with the rollout")
     failed, first = ~done, best >= 1
 
-    @jax.jit
-    def start_q(params, obs, task):  # [N, A] the shield's task values, as Trainer.act sees them
-        suffixes = jax.vmap(remaining_suffixes)(task)
-        return task_value(trainer.network.apply(params, obs, suffixes), suffixes[..., 0] >= 0)
-
+    start_q = jax.jit(trainer.task_q)
     grids = np.asarray(jax.vmap(maze.absolute_grid)(state))
     starts = np.asarray(state.position)
     value_checks = {}

@@ -222,6 +222,8 @@ class Trainer(NamedTuple):
             ``epsilon``; with ``mask_blocked_actions`` only among the env's ``action_mask``.
         rollout: ``(params, key, obs, env_state, task, env_params, epsilon=0.0) -> (done
             bool[N], env_states [T, N, ...])``, ``act`` for ``max_episode_steps`` steps.
+        task_q: ``(params, obs [N, ...], task) -> float[N, A]``, the task values ``act`` is
+            greedy on (max over the task's remaining paths of ``Q_s``).
         sample_level_task: ``(key, level) -> TaskState`` training task of a level.
     """
 
@@ -236,6 +238,7 @@ class Trainer(NamedTuple):
     act: Any
     rollout: Any
     sample_level_task: Any
+    task_q: Any
 
 
 def epsilon_at(iteration: jax.Array, config: PretrainConfig) -> jax.Array:
@@ -720,5 +723,6 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         act=act,
         rollout=rollout,
         sample_level_task=sample_level_task,
+        task_q=task_q,
     )
 

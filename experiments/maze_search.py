@@ -1,0 +1,85 @@
+"""Host and jit helpers shared by the Maze diagnosis scripts (not a script itself): the Maze
+dynamics as a breadth-first search over (position, held keys, opened doors, path pointers), and
+a flood fill for letters behind locked doors."""
+
+from __future__ import annotations
+
+import collections
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tljax.envs import maze
+from tljax.envs.grid import flood_fill
+from tljax.envs.types import MOVES
+from tljax.logic.encoding import TaskState, valid_mask
+
+
+def next_letter_behind_door(final: maze.MazeState, task: TaskState, num_letters: int) -> jax.Array:
+    """bool[]: no unfinished path's next letter is reachable from the agent's last cell without
+    passing a door whose key it does not hold."""
+    grid = maze.absolute_grid(final).astype(jnp.int32)
+    first_door = maze.door_code(num_letters, 0)
+    door = (grid >= first_door) & (grid < first_door + maze.NUM_DOORS)
+    held = final.held_keys[jnp.clip(grid - first_door, 0, maze.NUM_DOORS - 1)]
+    start = jnp.zeros(grid.shape, bool).at[final.position[0], final.position[1]].set(True)
+    reached = flood_fill(start, (grid != maze.WALL) & (~door | held))
+    depth = task.paths.shape[-1]
+    pointers = task.pointers.astype(jnp.int32)
+    nxt = jnp.take_along_axis(task.paths.astype(jnp.int32),
+                              jnp.minimum(pointers, depth - 1)[:, None], axis=1)[:, 0]  # fmt: skip
+    unfinished = valid_mask(task) & (pointers < (task.paths >= 0).sum(-1))
+    present = jnp.stack([jnp.any(reached & (grid == maze.FIRST_LETTER + i))
+                         for i in range(num_letters)])  # fmt: skip
+    return ~jnp.any(unfinished & present[jnp.maximum(nxt, 0)])
+
+
+def move(grid: np.ndarray, node: tuple, offset: tuple[int, int], paths: list[tuple[int, ...]],
+         num_letters: int) -> tuple | None:  # fmt: skip
+    """The Maze dynamics on a search node ``(row, col, held keys, opened doors, pointers)`` (bit
+    sets; one pointer per path): the node after one move, None where it leaves the agent in place
+    (a wall, a locked door without its key). A key is picked up, a door opened, and a letter
+    advances each path expecting it, on entering the cell."""
+    r, c, held, opened, pointers = node
+    h, w = grid.shape
+    nr, nc = (r + offset[0]) % h, (c + offset[1]) % w
+    code = int(grid[nr, nc])
+    first_key, first_door = maze.key_code(num_letters, 0), maze.door_code(num_letters, 0)
+    if code == maze.WALL:
+        return None
+    if first_door <= code < first_door + maze.NUM_DOORS:
+        bit = 1 << (code - first_door)
+        if not (opened | held) & bit:
+            return None
+        opened |= bit
+    elif first_key <= code < first_key + maze.NUM_DOORS:
+        held |= 1 << (code - first_key)
+    elif maze.FIRST_LETTER <= code < maze.FIRST_LETTER + num_letters:
+        letter = code - maze.FIRST_LETTER
+        pointers = tuple(i + (i < len(path) and path[i] == letter)
+                         for i, path in zip(pointers, paths, strict=True))  # fmt: skip
+    return nr, nc, held, opened, pointers
+
+
+def steps_to_satisfy(grid: np.ndarray, node: tuple, paths: list[tuple[int, ...]],
+                     num_letters: int) -> int:  # fmt: skip
+    """Fewest moves from a search node (see :func:`move`) until some path is matched to its end
+    (0: already; -1: never), by breadth-first search over the nodes."""
+    def finished(n):
+        return any(i == len(path) for i, path in zip(n[4], paths, strict=True))
+
+    if finished(node):
+        return 0
+    seen, queue = {node}, collections.deque([(node, 0)])
+    while queue:
+        current, d = queue.popleft()
+        for offset in MOVES:
+            nxt = move(grid, current, offset, paths, num_letters)
+            if nxt is None or nxt in seen:
+                continue
+            if finished(nxt):
+                return d + 1
+            seen.add(nxt)
+            queue.append((nxt, d + 1))
+    return -1
