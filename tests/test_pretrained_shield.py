@@ -1,5 +1,5 @@
-"""The committed pre-trained Letter shield loads and still solves unseen tasks on fresh layouts;
-damaged or missing checkpoints give a clear ValueError."""
+"""The committed pre-trained Letter and Maze shields load and still solve unseen tasks on fresh
+layouts; damaged or missing checkpoints give a clear ValueError."""
 
 import pathlib
 
@@ -9,6 +9,7 @@ from tljax.agents import checkpoint
 from tljax.agents.cli import evaluate_checkpoint
 
 PRETRAINED = pathlib.Path(__file__).resolve().parents[1] / "pretrained" / "letter-shield"
+MAZE = PRETRAINED.parent / "maze-shield"
 
 
 def test_committed_letter_shield_solves_unseen_level3_tasks():
@@ -17,6 +18,15 @@ def test_committed_letter_shield_solves_unseen_level3_tasks():
     result = evaluate_checkpoint(str(PRETRAINED), env=None, level=3, episodes=128, seed=11)
     assert result["env"] == "Letter-7x7" and result["iteration"] == 96000
     assert result["success_rate"] >= 0.85
+
+
+def test_committed_maze_shield_solves_unseen_level1_tasks():
+    # A weight average saved without a train state (experiments/weight_average.py). 64 episodes:
+    # it measured 0.98 at level 1 over 2000 (results.json), so under 0.85 means the network code
+    # no longer matches the committed parameters.
+    result = evaluate_checkpoint(str(MAZE), env=None, level=1, episodes=64, seed=11)
+    assert result["env"] == "Maze-11x11" and result["iteration"] == 862750
+    assert result["mask_blocked_actions"] and result["success_rate"] >= 0.85
 
 
 def test_epsilon_greedy_evaluation():

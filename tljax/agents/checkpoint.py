@@ -10,6 +10,9 @@ iteration, each with three items:
 * ``meta``: JSON with the config, the iteration and the level (and, for a run branched with
   ``--init-from``, where it started).
 
+:func:`save_params` writes a step with ``params`` and ``meta`` alone, for a shield made outside
+training (a weight average): it evaluates like any other and cannot be resumed.
+
 Typed PRNG keys are stored as their raw ``uint32`` key data and wrapped again on restore.
 """
 
@@ -81,6 +84,27 @@ def save(directory: str, state: Any, meta: dict[str, Any]) -> int:
             args=ocp.args.Composite(
                 state=ocp.args.StandardSave(keys_to_data(state)),
                 params=ocp.args.StandardSave(state.params),
+                meta=ocp.args.JsonSave({**meta, "iteration": step}),
+            ),
+            force=True,
+        )
+        manager.wait_until_finished()
+    return step
+
+
+def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) -> int:
+    """Saves a shield without a train state (``params`` and ``meta`` only, under ``step``), e.g.
+    parameters made outside training: ``evaluate-shield`` and the online phase read it, while
+    ``--resume`` from it fails with a ValueError naming the missing state.
+
+    Returns:
+        The step written.
+    """
+    with _manager(directory) as manager:
+        manager.save(
+            step,
+            args=ocp.args.Composite(
+                params=ocp.args.StandardSave(params),
                 meta=ocp.args.JsonSave({**meta, "iteration": step}),
             ),
             force=True,

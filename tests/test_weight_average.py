@@ -1,0 +1,42 @@
+"""A shield saved without a train state, and the parameter average of experiments/weight_average."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from experiment_scripts import load
+
+from tljax.agents import checkpoint
+
+weight_average = load("weight_average")
+
+
+def _tree(scale: float) -> dict:
+    return {"dense": {"kernel": scale * jnp.arange(6.0).reshape(2, 3), "bias": jnp.full(3, scale)}}
+
+
+def test_average_is_the_leafwise_mean():
+    mean = weight_average.average([_tree(1.0), _tree(2.0), _tree(6.0)])
+    np.testing.assert_allclose(mean["dense"]["kernel"], 3.0 * np.arange(6.0).reshape(2, 3))
+    np.testing.assert_allclose(mean["dense"]["bias"], np.full(3, 3.0))
+
+
+def test_average_refuses_other_shapes_or_structures():
+    other_shape = {"dense": {"kernel": jnp.zeros((3, 2)), "bias": jnp.zeros(3)}}
+    with pytest.raises(ValueError, match="structure or shape"):
+        weight_average.average([_tree(1.0), other_shape])
+    with pytest.raises(ValueError, match="structure or shape"):
+        weight_average.average([_tree(1.0), {"dense": {"kernel": jnp.zeros((2, 3))}}])
+
+
+def test_saved_params_restore_without_a_state(tmp_path):
+    meta = {"config": {"env": "Maze-11x11"}, "level": 6, "weight_average_of": ["a", "b"]}
+    checkpoint.save_params(str(tmp_path), _tree(2.0), meta, 1234)
+    params, restored_meta = checkpoint.restore_params(str(tmp_path))
+    np.testing.assert_array_equal(params["dense"]["kernel"], _tree(2.0)["dense"]["kernel"])
+    np.testing.assert_array_equal(params["dense"]["bias"], _tree(2.0)["dense"]["bias"])
+    assert restored_meta == {**meta, "iteration": 1234}
+    assert checkpoint.latest_step(str(tmp_path)) == 1234
+    with pytest.raises(ValueError, match="unreadable or incomplete.*state"):
+        checkpoint.restore_state(str(tmp_path), {"w": jnp.zeros(3)})
