@@ -78,18 +78,8 @@ def save(directory: str, state: Any, meta: dict[str, Any]) -> int:
         The step written.
     """
     step = int(state.iteration)
-    with _manager(directory) as manager:
-        manager.save(
-            step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(keys_to_data(state)),
-                params=ocp.args.StandardSave(state.params),
-                meta=ocp.args.JsonSave({**meta, "iteration": step}),
-            ),
-            force=True,
-        )
-        manager.wait_until_finished()
-    return step
+    items = {"state": keys_to_data(state), "params": state.params}
+    return _save(directory, step, meta, **{k: ocp.args.StandardSave(v) for k, v in items.items()})
 
 
 def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) -> int:
@@ -100,15 +90,15 @@ def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) ->
     Returns:
         The step written.
     """
+    return _save(directory, step, meta, params=ocp.args.StandardSave(params))
+
+
+def _save(directory: str, step: int, meta: dict[str, Any], **items: Any) -> int:
+    """Writes ``items`` (orbax save args by item name) and ``meta`` (with the step as its
+    ``iteration``) as ``step``, synchronously."""
+    meta_item = ocp.args.JsonSave({**meta, "iteration": step})
     with _manager(directory) as manager:
-        manager.save(
-            step,
-            args=ocp.args.Composite(
-                params=ocp.args.StandardSave(params),
-                meta=ocp.args.JsonSave({**meta, "iteration": step}),
-            ),
-            force=True,
-        )
+        manager.save(step, args=ocp.args.Composite(**items, meta=meta_item), force=True)
         manager.wait_until_finished()
     return step
 
