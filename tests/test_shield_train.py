@@ -184,6 +184,81 @@ def test_branch_init_from(trained, tmp_path):
     assert not (tmp_path / "bigger").exists() and not (tmp_path / "none").exists()
 
 
+def test_weight_average_tracks_the_online_params_and_changes_nothing_else(trainer, trained):
+    """``ema_tau``: the average follows ``ema <- tau * params + (1 - tau) * ema`` after every
+    update, is scored in-loop on the evaluation's own episodes, and leaves training as it was."""
+    states, metrics = trained
+    averaged = make_train(TINY.replace(ema_tau=0.25))
+    step = jax.jit(averaged.step)
+    state = jax.jit(averaged.init)(jax.random.key(0))
+    chex.assert_trees_all_equal(state.ema_params, state.params)
+    assert jax.jit(trainer.init)(jax.random.key(0)).ema_params is None
+    expected = state.params
+    for _ in range(2 * CHUNK):
+        state, m = step(state)
+        if int(state.updates) > 0:
+            expected = jax.tree.map(lambda p, e: 0.25 * p + 0.75 * e, state.params, expected)
+    assert int(state.updates) > 0
+    chex.assert_trees_all_close(state.ema_params, expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(state.ema_params["params"]["head_out"]["kernel"],
+                           state.params["params"]["head_out"]["kernel"])  # fmt: skip
+    chex.assert_trees_all_close(state.params, states[2].params, rtol=1e-5, atol=1e-6)
+    assert int(state.level) == int(states[2].level)
+
+    # tau = 1: the average is the online params, so its in-loop score is the online one.
+    same = make_train(TINY.replace(ema_tau=1.0))
+    state, m = jax.jit(same.make_chunk(CHUNK))(jax.jit(same.init)(jax.random.key(0)),
+                                               jnp.int32(CHUNK))  # fmt: skip
+    chex.assert_trees_all_equal(state.ema_params, state.params)
+    ran = np.asarray(m.eval_success) >= 0
+    assert ran.sum() == 1
+    np.testing.assert_array_equal(np.asarray(m.ema_eval_success), np.asarray(m.eval_success))
+    assert (np.asarray(metrics.ema_eval_success) == -1).all()  # no average kept
+
+
+def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, monkeypatch):
+    """A branch that sets ``ema_tau`` starts the average at the source's online params; its
+    checkpoints' params item and final figures are the average's, the online ones beside."""
+    from experiment_scripts import load
+
+    from tljax.agents.runner import pretrain
+
+    states, _ = trained
+    source = tmp_path / "source"
+    checkpoint.save(str(source / "checkpoints"), states[6], {"config": TINY.to_dict(), "level": 1})
+    pretrain(TINY, str(tmp_path / "same"), init_from=str(source), progress=False,
+             final_episodes=16)  # fmt: skip
+    config = TINY.replace(ema_tau=0.05)
+    result = pretrain(config, str(tmp_path / "ema"), init_from=str(source), progress=False,
+                      final_episodes=32)  # fmt: skip
+    assert result["init_from"]["changed_fields"] == ["ema_tau"]
+    assert set(result["online"]) == {"success_per_level", "success_per_level_single_path"}
+    directory = str(tmp_path / "ema" / "checkpoints")
+    state = checkpoint.restore_state(
+        directory, jax.eval_shape(make_train(config).init, jax.random.key(0))
+    )
+    chex.assert_trees_all_close(state.params, states[-1].params, rtol=1e-5, atol=1e-6)
+    shield, _ = checkpoint.restore_params(directory)
+    chex.assert_trees_all_equal(shield, jax.tree.map(np.asarray, state.ema_params))
+    moved = jax.tree.map(lambda a, b, c: not np.allclose(a, b) and not np.allclose(a, c),
+                         shield, states[6].params, states[-1].params)  # fmt: skip
+    assert all(jax.tree.leaves(moved))  # neither the start nor the end: between them
+    with pytest.raises(ValueError, match="ema_tau"):
+        pretrain(TINY, str(tmp_path / "ema"), resume=True, progress=False)
+
+    # experiments/final_eval.py exports the online params of such a run as a shield of its own.
+    final_eval = load("final_eval")
+    argv = ["final_eval", str(tmp_path / "ema"), "--episodes", "16", "--params", "online"]
+    monkeypatch.setattr("sys.argv", [*argv, "--save", str(tmp_path / "online")])
+    final_eval.main()
+    online, meta = checkpoint.restore_params(str(tmp_path / "online" / "checkpoints"))
+    chex.assert_trees_all_equal(online, jax.tree.map(np.asarray, state.params))
+    assert meta["params_of"] == {"run_dir": "ema", "params": "online"} and meta["iteration"] == 400
+    monkeypatch.setattr("sys.argv", ["final_eval", str(tmp_path / "same"), "--params", "ema"])
+    with pytest.raises(ValueError, match="keeps no average"):
+        final_eval.main()
+
+
 def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
     """``mixed_learning_rate`` changes nothing before the mixed phase (bit for bit) and, in it,
     scales one Adam step by ``mixed_learning_rate / learning_rate`` (Adam's moments unchanged)."""
@@ -314,6 +389,9 @@ def test_config_validation():
     for bad in bad_steps:
         with pytest.raises(ValueError, match="'mixed_learning_rate_steps'"):
             TINY.replace(mixed_learning_rate=1e-4, mixed_learning_rate_steps=bad)
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="'ema_tau' must be in"):
+            TINY.replace(ema_tau=bad)
 
 
 def test_conv_strides_round_trip_through_json(tmp_path):

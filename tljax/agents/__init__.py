@@ -4,7 +4,15 @@ from tljax.agents.config import PretrainConfig, default_config, with_ablation
 from tljax.agents.curriculum import held_out, sample_test_task, sample_training_task
 from tljax.agents.dqn import path_status, reach_target, td_loss
 from tljax.agents.her import Relabelled, relabel_episode
-from tljax.agents.pretrain import Metrics, Trainer, TrainState, Transition, make_env, make_train
+from tljax.agents.pretrain import (
+    Metrics,
+    Trainer,
+    TrainState,
+    Transition,
+    make_env,
+    make_train,
+    shield_params,
+)
 from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
 
 __all__ = [
@@ -27,6 +35,7 @@ __all__ = [
     "replay_sample",
     "sample_test_task",
     "sample_training_task",
+    "shield_params",
     "td_loss",
     "with_ablation",
 ]

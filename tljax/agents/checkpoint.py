@@ -5,8 +5,9 @@ iteration, each with three items:
 
 * ``state``: the whole :class:`~tljax.agents.pretrain.TrainState` (params, target params,
   optimiser, replay, envs, keys, counters, level), for bit-exact ``--resume``;
-* ``params``: the online network parameters alone, restorable without a template
-  (``evaluate-shield`` and the online phase read only this);
+* ``params``: the shield's network parameters alone (the online ones, or their weight average
+  when the run keeps one, ``ema_tau``), restorable without a template (``evaluate-shield`` and
+  the online phase read only this);
 * ``meta``: JSON with the config, the iteration and the level (and, for a run branched with
   ``--init-from``, where it started).
 
@@ -18,6 +19,7 @@ Typed PRNG keys are stored as their raw ``uint32`` key data and wrapped again on
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from typing import Any
 
@@ -57,6 +59,19 @@ def data_to_keys(tree: Any, template: Any) -> Any:
     )
 
 
+def _fields(state: Any) -> Any:
+    """A train state as the dict of its fields that are not None: the field is then absent on
+    disk, so a checkpoint written before an optional field (``ema_params``) existed, and one
+    written without it, share one layout. Any other tree: itself."""
+    if not dataclasses.is_dataclass(state):
+        return state
+    return {
+        f.name: getattr(state, f.name)
+        for f in dataclasses.fields(state)
+        if getattr(state, f.name) is not None
+    }
+
+
 def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
     options = ocp.CheckpointManagerOptions(
         max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
@@ -77,8 +92,10 @@ def save(directory: str, state: Any, meta: dict[str, Any]) -> int:
     Returns:
         The step written.
     """
+    from tljax.agents.pretrain import shield_params  # pretrain does not import checkpoint
+
     step = int(state.iteration)
-    items = {"state": keys_to_data(state), "params": state.params}
+    items = {"state": _fields(keys_to_data(state)), "params": shield_params(state)}
     return _save(directory, step, meta, **{k: ocp.args.StandardSave(v) for k, v in items.items()})
 
 
@@ -135,9 +152,12 @@ def restore_state(directory: str, template: Any, step: int | None = None) -> Any
     shapes = jax.eval_shape(keys_to_data, template)
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), shapes)
     restored = _restore(
-        directory, step, ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
+        directory, step, ocp.args.Composite(state=ocp.args.StandardRestore(_fields(abstract)))
     )
-    return data_to_keys(restored["state"], template)
+    state = restored["state"]
+    if dataclasses.is_dataclass(abstract):
+        state = dataclasses.replace(abstract, **state)
+    return data_to_keys(state, template)
 
 
 def restore_params(directory: str, step: int | None = None) -> tuple[Any, dict[str, Any]]:

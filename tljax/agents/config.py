@@ -63,6 +63,12 @@ class PretrainConfig:
     # deterministic envs (He et al. 2017, "optimality tightening"); False: the n-step return.
     n_step_bound: bool = True
     target_tau: float = 0.01  # Polyak step of the target network per update
+    # Polyak step per update of a weight average of the online params (an EMA, horizon about
+    # 1 / ema_tau updates) that is exported as the shield: the checkpoints' params item, the
+    # final evaluation and evaluate-shield use it, and the in-loop evaluation scores it beside
+    # the online params (on the same episodes). Training itself (and the curriculum, promoted
+    # on the online params) is unchanged. None: no average, the online params are the shield.
+    ema_tau: float | None = None
     loss: str = "bce"
     huber_delta: float = 1.0
     double_dqn: bool = False  # True costs one more forward pass per update
@@ -181,6 +187,10 @@ class PretrainConfig:
         object.__setattr__(
             self, "mixed_learning_rate_steps", self._checked_steps(self.mixed_learning_rate_steps)
         )
+        if self.ema_tau is not None and not 0.0 < self.ema_tau <= 1.0:
+            raise ValueError(
+                f"config field 'ema_tau' must be in (0, 1] or None, got {self.ema_tau}"
+            )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
 

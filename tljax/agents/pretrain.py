@@ -11,9 +11,10 @@
    (:mod:`tljax.agents.her`) and store their valid prefix;
 4. reset finished envs with a fresh layout and a task of the current level;
 5. one or more DQN updates on uniform replay samples (per-path targets, :mod:`tljax.agents.dqn`),
-   Polyak target update;
+   Polyak target update (and, with ``ema_tau``, a Polyak average of the online params);
 6. every ``eval_every`` iterations, evaluate greedily on fresh layouts and fresh random tasks of
-   the current level, and promote the level when success exceeds ``promote_threshold``.
+   the current level, and promote the level when success exceeds ``promote_threshold`` (the
+   average, when kept, is scored on the same episodes but does not steer the curriculum).
 
 With ``config.holdout`` (default) training tasks and HER relabels never contain a held-out path
 and test tasks consist of held-out paths only (:mod:`tljax.agents.curriculum`), so evaluation is
@@ -153,6 +154,8 @@ class TrainState(struct.PyTreeNode):
         level: ``int32[]`` curriculum level (``top_level + 1`` = mixed phase).
         last_eval: ``float32[]`` latest in-loop evaluation success (-1 before the first).
         episodes, successes: ``int32[]`` finished and successful training episodes.
+        ema_params: with ``config.ema_tau``, the running average of ``params`` (the exported
+            shield, see :func:`shield_params`); None without.
     """
 
     params: Any
@@ -167,6 +170,13 @@ class TrainState(struct.PyTreeNode):
     last_eval: jax.Array
     episodes: jax.Array
     successes: jax.Array
+    ema_params: Any = None
+
+
+def shield_params(state: TrainState) -> Any:
+    """The parameters a run exports as its shield: the weight average when the run keeps one
+    (``config.ema_tau``), else the online parameters."""
+    return state.params if state.ema_params is None else state.ema_params
 
 
 class Metrics(struct.PyTreeNode):
@@ -180,6 +190,8 @@ class Metrics(struct.PyTreeNode):
         finished, succeeded: ``int32[]`` training episodes that ended / succeeded this iteration.
         epsilon: ``float32[]``.
         q_mean: ``float32[]`` mean acting task value (a sanity signal).
+        ema_eval_success: ``float32[]`` the weight average's success on the evaluation's
+            episodes, -1 when none ran or no average is kept.
     """
 
     loss: jax.Array
@@ -190,6 +202,7 @@ class Metrics(struct.PyTreeNode):
     succeeded: jax.Array
     epsilon: jax.Array
     q_mean: jax.Array
+    ema_eval_success: jax.Array
 
 
 class Trainer(NamedTuple):
@@ -397,6 +410,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             last_eval=jnp.float32(-1.0),
             episodes=jnp.zeros((), jnp.int32),
             successes=jnp.zeros((), jnp.int32),
+            ema_params=None if config.ema_tau is None else jax.tree.map(jnp.copy, params),
         )
 
     def loss_fn(params, target_params, batch: Transition) -> jax.Array:
@@ -444,10 +458,14 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             updates = jax.tree.map(lambda u: u * ratio.astype(u.dtype), updates)
         params = optax.apply_updates(state.params, updates)
         target = optax.incremental_update(params, state.target_params, config.target_tau)
+        ema = state.ema_params
+        if config.ema_tau is not None:
+            ema = optax.incremental_update(params, ema, config.ema_tau)
         return (
             state.replace(
-                params=params, target_params=target, opt_state=opt_state, updates=state.updates + 1
-            ),
+                params=params, target_params=target, opt_state=opt_state,
+                updates=state.updates + 1, ema_params=ema,
+            ),  # fmt: skip
             loss,
         )
 
@@ -658,6 +676,13 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             lambda: evaluate(state.params, key_eval, eval_level, config.eval_episodes),
             lambda: jnp.float32(-1.0),
         )
+        ema_success = jnp.float32(-1.0)
+        if config.ema_tau is not None:  # the same key: the same layouts, tasks and tie-breaks
+            ema_success = jax.lax.cond(
+                run_eval,
+                lambda: evaluate(state.ema_params, key_eval, eval_level, config.eval_episodes),
+                lambda: jnp.float32(-1.0),
+            )
         top = config.top_level + (1 if config.mixed_phase else 0)
         promote = run_eval & (success_rate > config.promote_threshold) & (state.level < top)
         level = (state.level + promote).astype(jnp.int32)
@@ -676,6 +701,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             succeeded=success.sum(dtype=jnp.int32),
             epsilon=eps,
             q_mean=masked(q, mask, 0.0).max(-1).mean(),
+            ema_eval_success=ema_success,
         )
         return state, metrics
 

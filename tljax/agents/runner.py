@@ -21,11 +21,12 @@ import numpy as np
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
-from tljax.agents.pretrain import Trainer, make_train
+from tljax.agents.pretrain import Trainer, TrainState, make_train, shield_params
 
 CSV_FIELDS = (
     "iteration", "env_steps", "updates", "wall_s", "level", "loss", "train_success",
     "eval_success", "eval_level", "epsilon", "q_mean", "env_steps_per_s", "updates_per_s",
+    "ema_eval_success",
 )  # fmt: skip
 
 
@@ -101,6 +102,7 @@ def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainC
         "loss": float(m.loss.mean()),
         "train_success": float(m.succeeded.sum() / max(finished, 1)),
         "eval_success": float(m.eval_success[evals][-1]) if evals.any() else -1.0,
+        "ema_eval_success": float(m.ema_eval_success[evals][-1]) if evals.any() else -1.0,
         "eval_level": int(m.eval_level[evals][-1]) if evals.any() else -1,
         "epsilon": float(m.epsilon[-1]),
         "q_mean": float(m.q_mean.mean()),
@@ -122,9 +124,20 @@ def _config_diff(config: PretrainConfig, meta: dict[str, Any]) -> list[str]:
     )
 
 
+def _with_average(state: TrainState, config: PretrainConfig) -> TrainState:
+    """``state`` keeping a weight average iff ``config.ema_tau`` does: a branch that starts one
+    starts it at the online params; one that stops it drops it."""
+    if config.ema_tau is None:
+        return state.replace(ema_params=None)
+    if state.ema_params is None:
+        return state.replace(ema_params=jax.tree.map(jnp.copy, state.params))
+    return state
+
+
 def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, dict[str, Any]]:
     """The newest train state of the run in ``source``, restored as ``template`` (the state of
-    ``config``), and a record of the branch point.
+    ``config``), and a record of the branch point. The branch may start or stop the weight
+    average (``ema_tau``), see :func:`_with_average`.
 
     Raises:
         ValueError: ``source`` holds no checkpoint, or ``config`` changes the train state's
@@ -138,16 +151,17 @@ def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, di
     saved_template = jax.eval_shape(
         make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
     )
-    same = jax.tree.structure(saved_template) == jax.tree.structure(template) and all(
+    adapted = jax.eval_shape(lambda s: _with_average(s, config), saved_template)
+    same = jax.tree.structure(adapted) == jax.tree.structure(template) and all(
         (a.shape, a.dtype) == (b.shape, b.dtype)
-        for a, b in zip(jax.tree.leaves(saved_template), jax.tree.leaves(template), strict=True)
+        for a, b in zip(jax.tree.leaves(adapted), jax.tree.leaves(template), strict=True)
     )
     if not same:
         raise ValueError(
             f"--init-from: field(s) {', '.join(changed)} change the train state's shapes, so "
             f"the state of {source} cannot carry over"
         )
-    state = checkpoint.restore_state(src_ckpt, template)
+    state = _with_average(checkpoint.restore_state(src_ckpt, saved_template), config)
     branch = {"dir": source, "iteration": int(state.iteration), "changed_fields": changed}
     return state, branch
 
@@ -265,9 +279,12 @@ def pretrain(
                 meta["init_from"] = branch
             checkpoint.save(ckpt_dir, state, meta)
             bar.update(n)
+            postfix = {"level": row["level"], "eval": f"{float(state.last_eval):.2f}"}
+            if config.ema_tau is not None and row["ema_eval_success"] >= 0:
+                postfix["ema"] = f"{row['ema_eval_success']:.2f}"
             bar.set_postfix(
-                level=row["level"], eval=f"{float(state.last_eval):.2f}",
-                train=f"{row['train_success']:.2f}", steps_s=f"{row['env_steps_per_s']:.0f}",
+                **postfix, train=f"{row['train_success']:.2f}",
+                steps_s=f"{row['env_steps_per_s']:.0f}",
             )  # fmt: skip
             if config.minutes is not None and now - start > 60.0 * config.minutes:
                 break
@@ -283,9 +300,11 @@ def pretrain(
         "train_wall_s_this_call": round(train_s, 1),
         "compile_s": round(compile_s, 1),
         "final_episodes": final_episodes,
-        **final_evaluation(trainer, state.params, final_episodes),
+        **final_evaluation(trainer, shield_params(state), final_episodes),
         "checkpoint": ckpt_dir,
     }
+    if config.ema_tau is not None:  # the figures above are the average's
+        results["online"] = final_evaluation(trainer, state.params, final_episodes)
     if branch is not None:
         results["init_from"] = branch
     with open(os.path.join(out_dir, "results.json"), "w") as f:
