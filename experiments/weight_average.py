@@ -1,5 +1,6 @@
-"""Scores the uniform average of several shields' online parameters (a "model soup": runs
-branched from one parent, so their weights lie in one basin) with a run's final evaluation:
+"""Scores the uniform average of several shields' parameters (a "model soup": runs branched from
+one parent, so their weights lie in one basin; each run's checkpoint ``params`` item, its online
+parameters or, for a run with ``ema_tau``, their moving average) with a run's final evaluation:
 greedy held-out success per level on the episodes of ``results.json`` for the first run's seed
 (or for ``--seed``, episodes no run was chosen on), so a soup and each ingredient (one RUN_DIR
 alone) are scored on the same episodes. ``--save DIR`` writes the soup as a shield (params and

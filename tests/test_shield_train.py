@@ -226,8 +226,6 @@ def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, monkeypa
     states, _ = trained
     source = tmp_path / "source"
     checkpoint.save(str(source / "checkpoints"), states[6], {"config": TINY.to_dict(), "level": 1})
-    pretrain(TINY, str(tmp_path / "same"), init_from=str(source), progress=False,
-             final_episodes=16)  # fmt: skip
     config = TINY.replace(ema_tau=0.05)
     result = pretrain(config, str(tmp_path / "ema"), init_from=str(source), progress=False,
                       final_episodes=32)  # fmt: skip
@@ -254,7 +252,7 @@ def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, monkeypa
     online, meta = checkpoint.restore_params(str(tmp_path / "online" / "checkpoints"))
     chex.assert_trees_all_equal(online, jax.tree.map(np.asarray, state.params))
     assert meta["params_of"] == {"run_dir": "ema", "params": "online"} and meta["iteration"] == 400
-    monkeypatch.setattr("sys.argv", ["final_eval", str(tmp_path / "same"), "--params", "ema"])
+    monkeypatch.setattr("sys.argv", ["final_eval", str(source), "--params", "ema"])
     with pytest.raises(ValueError, match="keeps no average"):
         final_eval.main()
 
