@@ -32,8 +32,6 @@ def main() -> None:
     parser.add_argument("--save", default=None, help="write these params as a shield here")
     args = parser.parse_args()
     out = None if args.save is None else os.path.join(args.save, "checkpoints")
-    if out is not None and checkpoint.latest_step(out) is not None:
-        raise ValueError(f"--save {args.save!r} already holds a checkpoint; pick another dir")
     directory = os.path.join(args.run_dir, "checkpoints")
     _, meta = checkpoint.restore_params(directory)
     config = PretrainConfig.from_dict(meta["config"])

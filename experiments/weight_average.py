@@ -51,8 +51,6 @@ def main() -> None:
     parser.add_argument("--save", default=None, help="write the soup as a shield here")
     args = parser.parse_args()
     out = None if args.save is None else os.path.join(args.save, "checkpoints")
-    if out is not None and checkpoint.latest_step(out) is not None:
-        raise ValueError(f"--save {args.save!r} already holds a checkpoint; pick another dir")
     restored = [checkpoint.restore_params(os.path.join(d, "checkpoints")) for d in args.run_dirs]
     first = restored[0][1]["config"]
     for d, (_, meta) in zip(args.run_dirs, restored, strict=True):

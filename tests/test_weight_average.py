@@ -38,5 +38,8 @@ def test_saved_params_restore_without_a_state(tmp_path):
     np.testing.assert_array_equal(params["dense"]["bias"], _tree(2.0)["dense"]["bias"])
     assert restored_meta == {**meta, "iteration": 1234}
     assert checkpoint.latest_step(str(tmp_path)) == 1234
+    with pytest.raises(ValueError, match="already holds a checkpoint"):
+        checkpoint.save_params(str(tmp_path), _tree(3.0), meta, 1235)
+    assert checkpoint.latest_step(str(tmp_path)) == 1234
     with pytest.raises(ValueError, match="unreadable or incomplete.*state"):
         checkpoint.restore_state(str(tmp_path), {"w": jnp.zeros(3)})

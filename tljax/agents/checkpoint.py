@@ -106,7 +106,12 @@ def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) ->
 
     Returns:
         The step written.
+
+    Raises:
+        ValueError: ``directory`` already holds a checkpoint (it is never overwritten).
     """
+    if latest_step(directory) is not None:
+        raise ValueError(f"{directory!r} already holds a checkpoint; pick another dir")
     return _save(directory, step, meta, params=ocp.args.StandardSave(params))
 
 

@@ -671,18 +671,15 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         # 6. evaluation and curriculum
         run_eval = (iteration + 1) % config.eval_every == 0
         eval_level = jnp.minimum(state.level, config.top_level)
-        success_rate = jax.lax.cond(
+        # The average, when kept, on the same key: the same layouts, tasks and tie-breaks.
+        scored = [state.params] + ([] if state.ema_params is None else [state.ema_params])
+        rates = jax.lax.cond(
             run_eval,
-            lambda: evaluate(state.params, key_eval, eval_level, config.eval_episodes),
-            lambda: jnp.float32(-1.0),
+            lambda: [evaluate(p, key_eval, eval_level, config.eval_episodes) for p in scored],
+            lambda: [jnp.float32(-1.0)] * len(scored),
         )
-        ema_success = jnp.float32(-1.0)
-        if config.ema_tau is not None:  # the same key: the same layouts, tasks and tie-breaks
-            ema_success = jax.lax.cond(
-                run_eval,
-                lambda: evaluate(state.ema_params, key_eval, eval_level, config.eval_episodes),
-                lambda: jnp.float32(-1.0),
-            )
+        success_rate = rates[0]
+        ema_success = rates[1] if len(rates) > 1 else jnp.float32(-1.0)
         top = config.top_level + (1 if config.mixed_phase else 0)
         promote = run_eval & (success_rate > config.promote_threshold) & (state.level < top)
         level = (state.level + promote).astype(jnp.int32)
