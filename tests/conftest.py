@@ -6,6 +6,9 @@ step (29.7 s to 14.8 s on 2 cores, beside a training run) and about doubles its 
 default suite went from 621 s to 436 s on a fresh clone. It changes no floating-point semantics
 (no fast math either way). Set before any test module imports jax;
 an ``XLA_FLAGS`` already set by the caller is kept and extended.
+
+The fixtures below are the tiny pre-training run (``shield_tiny.TINY``) that
+test_shield_train.py and test_shield_branch.py share, built once per module.
 """
 
 import os
@@ -13,3 +16,37 @@ import os
 _FLAG = "--xla_backend_optimization_level=0"
 if _FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+
+import chex  # noqa: E402 (after the XLA flags)
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from shield_tiny import CHUNK, TINY  # noqa: E402
+
+from tljax.agents.pretrain import make_train  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    """``make_train(TINY)``, once per test module that asks."""
+    return make_train(TINY)
+
+
+@pytest.fixture(scope="module")
+def chunk(trainer):
+    """The jitted chunk of ``CHUNK`` iterations; it fails a test that traces it twice."""
+    chex.clear_trace_counter()  # the count is per function: start it for this module's chunk
+    return jax.jit(chex.assert_max_traces(trainer.make_chunk(CHUNK), n=1))
+
+
+@pytest.fixture(scope="module")
+def trained(trainer, chunk):
+    """States after each chunk and the stacked metrics of an uninterrupted 400-iteration run."""
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    states, metrics = [state], []
+    for _ in range(TINY.total_iterations // CHUNK):
+        state, m = chunk(state, jnp.int32(CHUNK))
+        states.append(state)
+        metrics.append(m)
+    return states, jax.tree.map(lambda *x: np.concatenate(x), *metrics)

@@ -7,7 +7,7 @@ import functools
 import jax
 import numpy as np
 import pytest
-from test_shield_train import TINY
+from shield_tiny import TINY
 
 from tljax.agents.pretrain import make_train
 from tljax.logic import TaskState, satisfied

@@ -45,7 +45,7 @@ def test_runner_resume_matches_uninterrupted(tmp_path):
     """The host loop (CSV, orbax after each chunk): 150 + resume to 300 == 300 straight."""
     import csv
 
-    from test_shield_train import TINY
+    from shield_tiny import TINY
 
     from tljax.agents import checkpoint
     from tljax.agents.runner import pretrain
