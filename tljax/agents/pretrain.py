@@ -671,15 +671,20 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         # 6. evaluation and curriculum
         run_eval = (iteration + 1) % config.eval_every == 0
         eval_level = jnp.minimum(state.level, config.top_level)
-        # The average, when kept, on the same key: the same layouts, tasks and tie-breaks.
-        scored = [state.params] + ([] if state.ema_params is None else [state.ema_params])
-        rates = jax.lax.cond(
-            run_eval,
-            lambda: [evaluate(p, key_eval, eval_level, config.eval_episodes) for p in scored],
-            lambda: [jnp.float32(-1.0)] * len(scored),
-        )
-        success_rate = rates[0]
-        ema_success = rates[1] if len(rates) > 1 else jnp.float32(-1.0)
+
+        def score(params):
+            return evaluate(params, key_eval, eval_level, config.eval_episodes)
+
+        if state.ema_params is None:
+            success_rate = jax.lax.cond(
+                run_eval, lambda: score(state.params), lambda: jnp.float32(-1.0)
+            )
+            ema_success = jnp.float32(-1.0)
+        else:  # the average on the same key: the same layouts, tasks and tie-breaks
+            both = jax.tree.map(lambda *p: jnp.stack(p), state.params, state.ema_params)
+            success_rate, ema_success = jax.lax.cond(
+                run_eval, lambda: jax.vmap(score)(both), lambda: jnp.full((2,), -1.0, jnp.float32)
+            )
         top = config.top_level + (1 if config.mixed_phase else 0)
         promote = run_eval & (success_rate > config.promote_threshold) & (state.level < top)
         level = (state.level + promote).astype(jnp.int32)
