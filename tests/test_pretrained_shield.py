@@ -28,6 +28,13 @@ def test_committed_maze_shield_solves_unseen_level1_tasks():
     assert result["env"] == "Maze-11x11" and result["iteration"] == 862750
     assert result["mask_blocked_actions"] and result["success_rate"] >= 0.85
 
+    # Scored together, shields act on their mean Q: two copies act as one.
+    twice = evaluate_checkpoint([str(MAZE)] * 2, env=None, level=1, episodes=64, seed=11)
+    assert twice["checkpoint"] == [str(MAZE)] * 2 and twice["iteration"] == [862750] * 2
+    assert twice["success_rate"] == result["success_rate"]
+    with pytest.raises(ValueError, match="config field 'env' = 'Letter-7x7'"):
+        evaluate_checkpoint([str(MAZE), str(PRETRAINED)], env=None, level=1, episodes=8, seed=0)
+
 
 def test_epsilon_greedy_evaluation():
     """epsilon 1 is the uniform random policy: far below the trained shield at level 3; a tiny

@@ -13,6 +13,7 @@ from tljax.networks import (
     PathGCN,
     PathGNN,
     PathLSTM,
+    ShieldEnsemble,
     ShieldQNetwork,
     suffix_graphs,
     task_value,
@@ -36,6 +37,21 @@ def test_shield_q_shapes_and_range(encoder, task_planes):
     assert bool(jnp.all((q > 0) & (q < 1)))
     # Different paths get different values for the same observation.
     assert not np.allclose(q[0, 0], q[0, 1])
+
+
+def test_shield_ensemble_is_the_mean_of_its_members():
+    net = ShieldQNetwork(num_actions=4, num_letters=4, features=8, hidden=16, obs_features=16)
+    ensemble = ShieldEnsemble(net, 3)
+    obs = jax.random.bernoulli(jax.random.key(0), 0.2, (2, 7, 7, 6)).astype(jnp.uint8)
+    params = jax.jit(ensemble.init)(jax.random.key(1), obs, SUFFIXES)
+    members = [jax.tree.map(lambda x, i=i: x[i], params) for i in range(3)]
+    q = jax.jit(ensemble.apply)(params, obs, SUFFIXES)
+    chex.assert_shape(q, (2, 2, 4))
+    expected = sum(net.apply(m, obs, SUFFIXES) for m in members) / 3
+    np.testing.assert_allclose(q, expected, rtol=1e-5, atol=1e-6)
+    kernels = [m["params"]["head_out"]["kernel"] for m in members]
+    assert not np.allclose(kernels[0], kernels[1])  # each member from its own key
+    assert not np.allclose(q, net.apply(members[0], obs, SUFFIXES), atol=1e-4)
 
 
 @pytest.mark.parametrize("module", [PathGNN(5, 8), PathGCN(5, 8), PathLSTM(5, 8)])

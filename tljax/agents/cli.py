@@ -6,7 +6,8 @@
 level. ``python -m tljax evaluate-shield --checkpoint DIR --env Letter-7x7 --level K --episodes N
 --seed S`` prints one JSON line with the greedy success rate on fresh layouts and fresh tasks,
 under the saved run's policy (blocked actions masked where its config has ``mask_blocked_actions``;
-the line says which).
+the line says which). ``--checkpoint DIR DIR ...`` scores shields of one shape together, acting
+on the mean of their Q-values (an output ensemble).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Sequence
 
 from tljax.agents.config import ABLATIONS, PretrainConfig, default_config, with_ablation
 
@@ -42,7 +44,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=run_pretrain)
 
     e = subparsers.add_parser("evaluate-shield", help="success rate of a saved shield")
-    e.add_argument("--checkpoint", required=True, help="a pretrain --out dir or its checkpoints/")
+    e.add_argument("--checkpoint", required=True, nargs="+", metavar="DIR",
+                   help="a pretrain --out dir or its checkpoints/; several: the mean of their "
+                        "Q-values (shields of one network shape and evaluation config)")
     e.add_argument("--env", default=None, help="env name (default: the checkpoint's)")
     e.add_argument("--level", type=int, default=5, help="path length of the test tasks")
     e.add_argument("--episodes", type=int, default=500)
@@ -103,8 +107,17 @@ def run_pretrain(args: argparse.Namespace) -> int:
     return 0
 
 
+# Config fields that several checkpoints scored together must share: the network's shape and
+# what the evaluation runs (the first checkpoint's config sets the rest).
+ENSEMBLE_FIELDS = (
+    "env", "max_episode_steps", "mask_blocked_actions", "max_paths", "max_depth", "min_paths",
+    "max_num_paths", "holdout", "path_encoder", "features", "obs_features", "hidden",
+    "gnn_rounds", "task_planes", "conv_strides",
+)  # fmt: skip
+
+
 def evaluate_checkpoint(
-    checkpoint_dir: str,
+    checkpoint_dir: str | Sequence[str],
     *,
     env: str | None,
     level: int,
@@ -114,22 +127,40 @@ def evaluate_checkpoint(
     epsilon: float = 0.0,
 ) -> dict:
     """Success rate of the shield saved in ``checkpoint_dir`` (a pretrain out dir or its
-    ``checkpoints/``) on fresh layouts and fresh random tasks of ``level``.
+    ``checkpoints/``) on fresh layouts and fresh random tasks of ``level``. Several dirs score
+    the mean of their shields' Q-values (``make_train(..., ensemble=k)``) under the first one's
+    config.
 
     Raises:
-        ValueError: no checkpoint, a level outside ``1..max_depth``, or an epsilon outside
-            ``[0, 1]``.
+        ValueError: no checkpoint, checkpoints that differ in a field of ``ENSEMBLE_FIELDS`` or
+            in their parameters' shapes, a level outside ``1..max_depth``, or an epsilon
+            outside ``[0, 1]``.
     """
     import jax
+    import jax.numpy as jnp
 
     from tljax.agents import checkpoint
     from tljax.agents.pretrain import make_train
     from tljax.agents.runner import evaluate_levels
 
-    nested = os.path.join(checkpoint_dir, "checkpoints")
-    directory = nested if os.path.isdir(nested) else checkpoint_dir
-    params, meta = checkpoint.restore_params(directory)
-    config = PretrainConfig.from_dict(meta["config"])
+    dirs = [checkpoint_dir] if isinstance(checkpoint_dir, str) else list(checkpoint_dir)
+    restored = []
+    for d in dirs:
+        nested = os.path.join(d, "checkpoints")
+        restored.append(checkpoint.restore_params(nested if os.path.isdir(nested) else d))
+    configs = [PretrainConfig.from_dict(m["config"]) for _, m in restored]
+    params, config = restored[0][0], configs[0]
+    for d, (p, _), other in zip(dirs[1:], restored[1:], configs[1:], strict=True):
+        for field in ENSEMBLE_FIELDS:
+            if getattr(other, field) != getattr(config, field):
+                raise ValueError(
+                    f"checkpoint {d!r} has config field {field!r} = {getattr(other, field)!r}, "
+                    f"unlike the first checkpoint's {getattr(config, field)!r}"
+                )
+        if jax.tree.map(jnp.shape, p) != jax.tree.map(jnp.shape, params):
+            raise ValueError(f"checkpoint {d!r} has parameters of another shape")
+    if len(restored) > 1:
+        params = jax.tree.map(lambda *x: jnp.stack(x), *[p for p, _ in restored])
     if env is not None:
         config = config.replace(env=env)
     if not 1 <= level <= config.max_depth:
@@ -138,16 +169,18 @@ def evaluate_checkpoint(
         raise ValueError(f"episodes must be positive, got {episodes}")
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
-    trainer = make_train(config.replace(layout_pool_size=0))
+    trainer = make_train(config.replace(layout_pool_size=0), ensemble=len(restored))
     key = jax.random.key(seed)
     if max_num_paths is not None and not 1 <= max_num_paths <= config.max_paths:
         raise ValueError(f"max_num_paths must be in 1..{config.max_paths}, got {max_num_paths}")
     success = evaluate_levels(
         trainer, params, key, (level,), episodes, max_num_paths, float(epsilon)
     )[level]
+    iterations = [m.get("iteration") for _, m in restored]
+    several = len(restored) > 1
     return {
-        "checkpoint": checkpoint_dir,
-        "iteration": meta.get("iteration"),
+        "checkpoint": dirs if several else dirs[0],
+        "iteration": iterations if several else iterations[0],
         "env": config.env,
         "level": level,
         "episodes": episodes,

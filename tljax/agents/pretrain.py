@@ -42,7 +42,7 @@ from tljax.agents.dqn import bootstrap_q, n_step_target, n_step_window, path_sta
 from tljax.agents.her import relabel_episode
 from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
 from tljax.logic import TaskState, path_lengths, progress, remaining_suffixes, satisfied
-from tljax.networks.shield import ShieldQNetwork, task_value
+from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, task_value
 
 
 def make_env(name: str, max_episode_steps: int):
@@ -210,7 +210,7 @@ class Trainer(NamedTuple):
 
     Attributes:
         config: the config they were built from.
-        network: the flax module.
+        network: the flax module (a :class:`ShieldEnsemble` of them with ``ensemble > 1``).
         init: ``key -> TrainState``.
         step: ``TrainState -> (TrainState, Metrics)``, one iteration.
         run: ``(TrainState, num_iterations) -> (TrainState, Metrics[num_iterations])``, a scan of
@@ -241,7 +241,7 @@ class Trainer(NamedTuple):
     """
 
     config: PretrainConfig
-    network: ShieldQNetwork
+    network: ShieldQNetwork | ShieldEnsemble
     init: Any
     step: Any
     run: Any
@@ -262,7 +262,7 @@ def epsilon_at(iteration: jax.Array, config: PretrainConfig) -> jax.Array:
     )
 
 
-def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
+def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int = 1) -> Trainer:
     """Builds the pre-training functions for ``config``.
 
     Args:
@@ -271,10 +271,16 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
             ``make_env(config.env, config.max_episode_steps)``. Training resets draw from a
             layout pool built from ``env_params`` (see :func:`training_env_params`); evaluation
             uses ``env_params`` itself.
+        ensemble: ``k > 1``: the shield is the mean reachability of ``k`` networks of the
+            config's shape, with parameters stacked on a leading ``[k]`` axis
+            (:class:`tljax.networks.ShieldEnsemble`); ``evaluate-shield`` scores saved shields
+            together this way.
 
     Returns:
         A :class:`Trainer`.
     """
+    if ensemble < 1:
+        raise ValueError(f"ensemble must be at least 1, got {ensemble}")
     if env is None:
         env, env_params = make_env(config.env, config.max_episode_steps)
     eval_params = env_params
@@ -299,6 +305,8 @@ def make_train(config: PretrainConfig, env=None, env_params=None) -> Trainer:
         task_planes=config.task_planes,
         conv_strides=config.conv_strides,
     )
+    if ensemble > 1:
+        net = ShieldEnsemble(net, ensemble)
     optimizer = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)
     )

@@ -8,7 +8,7 @@ from tljax.networks.encoders import (
     PathLSTM,
     suffix_graphs,
 )
-from tljax.networks.shield import ShieldQNetwork, task_value
+from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, task_value
 
 __all__ = [
     "ObservationCNN",
@@ -16,6 +16,7 @@ __all__ = [
     "PathGNN",
     "PathGCN",
     "PathLSTM",
+    "ShieldEnsemble",
     "ShieldQNetwork",
     "suffix_graphs",
     "task_value",

@@ -4,9 +4,12 @@
 path encoder (jraph GNN by default), then scores every (observation, suffix) pair with an MLP
 whose sigmoid output is the reachability of finishing that suffix after taking each action. The
 value of a whole task is the max over its valid (not yet finished) paths: ``task_value``.
+``ShieldEnsemble`` averages the reachability of several such networks (an output ensemble).
 """
 
 from __future__ import annotations
+
+from typing import Any, NamedTuple
 
 import flax.linen as nn
 import jax
@@ -110,6 +113,32 @@ class ShieldQNetwork(nn.Module):
         x = jnp.concatenate([obs_b, path_emb, obs_b * self.path_gate(path_emb)], -1)
         x = nn.relu(self.head_hidden(x))
         return jax.nn.sigmoid(self.head_out(x))
+
+
+class ShieldEnsemble(NamedTuple):
+    """The mean reachability of ``size`` networks of one shape, whose parameters are stacked on a
+    leading ``[size]`` axis (e.g. shields saved by separate runs). It has a flax module's
+    ``init`` and ``apply``, so :func:`tljax.agents.pretrain.make_train` uses it in place of one
+    network (``ensemble``).
+
+    Attributes:
+        network: the members' network.
+        size: number of members.
+    """
+
+    network: ShieldQNetwork
+    size: int
+
+    def init(self, key: jax.Array, obs: jax.Array, suffixes: jax.Array) -> Any:
+        """Parameters of ``size`` members, each initialised from its own key."""
+        keys = jax.random.split(key, self.size)
+        return jax.vmap(self.network.init, in_axes=(0, None, None))(keys, obs, suffixes)
+
+    def apply(self, params: Any, obs: jax.Array, suffixes: jax.Array) -> jax.Array:
+        """``float32[batch, num_paths, num_actions]``: the members' mean of
+        :meth:`ShieldQNetwork.__call__`."""
+        q = jax.vmap(self.network.apply, in_axes=(0, None, None))(params, obs, suffixes)
+        return q.mean(axis=0)
 
 
 def task_value(path_q: jax.Array, path_valid: jax.Array) -> jax.Array:
