@@ -7,6 +7,8 @@ import pytest
 
 from tljax.agents import checkpoint
 from tljax.agents.cli import evaluate_checkpoint
+from tljax.agents.config import PretrainConfig
+from tljax.agents.pretrain import make_train
 
 PRETRAINED = pathlib.Path(__file__).resolve().parents[1] / "pretrained" / "letter-shield"
 MAZE = PRETRAINED.parent / "maze-shield"
@@ -34,6 +36,8 @@ def test_committed_maze_shield_solves_unseen_level1_tasks():
     assert twice["success_rate"] == result["success_rate"]
     with pytest.raises(ValueError, match="config field 'env' = 'Letter-7x7'"):
         evaluate_checkpoint([str(MAZE), str(PRETRAINED)], env=None, level=1, episodes=8, seed=0)
+    with pytest.raises(ValueError, match="ensemble must be at least 1, got 0"):
+        make_train(PretrainConfig(), ensemble=0)
 
 
 def test_epsilon_greedy_evaluation():
