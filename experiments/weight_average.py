@@ -24,6 +24,7 @@ from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import make_train
 from tljax.agents.runner import final_evaluation
+from tljax.networks import stack_params
 
 
 def average(trees: list) -> object:
@@ -32,15 +33,7 @@ def average(trees: list) -> object:
     Raises:
         ValueError: the trees differ in structure or in a leaf's shape.
     """
-    structure = jax.tree.structure(trees[0])
-    shapes = [leaf.shape for leaf in jax.tree.leaves(trees[0])]
-    for tree in trees[1:]:
-        if (
-            jax.tree.structure(tree) != structure
-            or [x.shape for x in jax.tree.leaves(tree)] != shapes
-        ):
-            raise ValueError("the runs' networks differ in structure or shape; no average")
-    return jax.tree.map(lambda *xs: sum(xs) / len(xs), *trees)
+    return jax.tree.map(lambda x: sum(x) / len(x), stack_params(trees))
 
 
 def main() -> None:

@@ -137,11 +137,11 @@ def evaluate_checkpoint(
             outside ``[0, 1]``.
     """
     import jax
-    import jax.numpy as jnp
 
     from tljax.agents import checkpoint
     from tljax.agents.pretrain import make_train
     from tljax.agents.runner import evaluate_levels
+    from tljax.networks import stack_params
 
     dirs = [checkpoint_dir] if isinstance(checkpoint_dir, str) else list(checkpoint_dir)
     restored = []
@@ -150,17 +150,18 @@ def evaluate_checkpoint(
         restored.append(checkpoint.restore_params(nested if os.path.isdir(nested) else d))
     configs = [PretrainConfig.from_dict(m["config"]) for _, m in restored]
     params, config = restored[0][0], configs[0]
-    for d, (p, _), other in zip(dirs[1:], restored[1:], configs[1:], strict=True):
+    for d, other in zip(dirs[1:], configs[1:], strict=True):
         for field in ENSEMBLE_FIELDS:
             if getattr(other, field) != getattr(config, field):
                 raise ValueError(
                     f"checkpoint {d!r} has config field {field!r} = {getattr(other, field)!r}, "
                     f"unlike the first checkpoint's {getattr(config, field)!r}"
                 )
-        if jax.tree.map(jnp.shape, p) != jax.tree.map(jnp.shape, params):
-            raise ValueError(f"checkpoint {d!r} has parameters of another shape")
     if len(restored) > 1:
-        params = jax.tree.map(lambda *x: jnp.stack(x), *[p for p, _ in restored])
+        try:
+            params = stack_params([p for p, _ in restored])
+        except ValueError as error:  # network i is dirs[i]
+            raise ValueError(f"checkpoints {dirs}: {error}") from None
     if env is not None:
         config = config.replace(env=env)
     if not 1 <= level <= config.max_depth:

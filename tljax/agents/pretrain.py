@@ -42,7 +42,7 @@ from tljax.agents.dqn import bootstrap_q, n_step_target, n_step_window, path_sta
 from tljax.agents.her import relabel_episode
 from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
 from tljax.logic import TaskState, path_lengths, progress, remaining_suffixes, satisfied
-from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, task_value
+from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, stack_params, task_value
 
 
 def make_env(name: str, max_episode_steps: int):
@@ -689,7 +689,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
             )
             ema_success = jnp.float32(-1.0)
         else:  # the average on the same key: the same layouts, tasks and tie-breaks
-            both = jax.tree.map(lambda *p: jnp.stack(p), state.params, state.ema_params)
+            both = stack_params([state.params, state.ema_params])
             success_rate, ema_success = jax.lax.cond(
                 run_eval, lambda: jax.vmap(score)(both), lambda: jnp.full((2,), -1.0, jnp.float32)
             )

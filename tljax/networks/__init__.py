@@ -8,7 +8,7 @@ from tljax.networks.encoders import (
     PathLSTM,
     suffix_graphs,
 )
-from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, task_value
+from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, stack_params, task_value
 
 __all__ = [
     "ObservationCNN",
@@ -18,6 +18,7 @@ __all__ = [
     "PathLSTM",
     "ShieldEnsemble",
     "ShieldQNetwork",
+    "stack_params",
     "suffix_graphs",
     "task_value",
 ]

@@ -9,6 +9,7 @@ value of a whole task is the max over its valid (not yet finished) paths: ``task
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import flax.linen as nn
@@ -139,6 +140,20 @@ class ShieldEnsemble(NamedTuple):
         :meth:`ShieldQNetwork.__call__`."""
         q = jax.vmap(self.network.apply, in_axes=(0, None, None))(params, obs, suffixes)
         return q.mean(axis=0)
+
+
+def stack_params(trees: Sequence[Any]) -> Any:
+    """The parameters of ``k`` networks of one shape stacked leaf-wise on a leading ``[k]`` axis
+    (what :class:`ShieldEnsemble` takes).
+
+    Raises:
+        ValueError: a tree differs from the first in structure or in a leaf's shape.
+    """
+    structure, shapes = jax.tree.structure(trees[0]), jax.tree.map(jnp.shape, trees[0])
+    for i, tree in enumerate(trees[1:], 1):
+        if jax.tree.structure(tree) != structure or jax.tree.map(jnp.shape, tree) != shapes:
+            raise ValueError(f"network {i} differs from network 0 in structure or shape")
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
 
 
 def task_value(path_q: jax.Array, path_valid: jax.Array) -> jax.Array:
