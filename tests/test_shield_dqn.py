@@ -98,7 +98,7 @@ def test_path_status_hand_values():
     np.testing.assert_array_equal(completed, [True, False, False, False])
 
 
-@pytest.mark.parametrize("kind", ["mse", "huber", "bce"])
+@pytest.mark.parametrize("kind", ["mse", "huber", "bce", "log"])
 def test_td_losses_minimised_at_target(kind):
     target = jnp.array([0.0, 0.3, 1.0])
     at = td_loss(target, target, kind)
@@ -106,6 +106,31 @@ def test_td_losses_minimised_at_target(kind):
     assert jnp.all(off > at - 1e-6) and jnp.all(off > 0)
     grad = jax.grad(lambda q: td_loss(q, jnp.float32(0.6), kind))(jnp.float32(0.2))
     assert grad < 0  # pushes q up toward the target
+
+
+def test_log_td_loss_weighs_an_error_in_moves_alike_near_and_far():
+    """The "log" loss is Huber on log values: an error of one move (a factor gamma) costs the same
+    and pulls log q as hard at 40 moves from the goal as at 2, where squared error (and BCE) on
+    the values themselves weigh the far state's by its small value."""
+    gamma, delta = 0.95, 1.0
+    near, far = jnp.float32(gamma**2), jnp.float32(gamma**40)
+
+    def log_grad(kind, target):  # d loss / d log q at q = target * gamma (one move low)
+        return jax.grad(lambda lq: td_loss(jnp.exp(lq), target, kind, delta))(
+            jnp.log(target * gamma)
+        )
+
+    np.testing.assert_allclose(td_loss(near * gamma, near, "log"), td_loss(far * gamma, far, "log"),
+                               rtol=1e-4)  # fmt: skip
+    np.testing.assert_allclose(
+        td_loss(far * gamma, far, "log"), 0.5 * np.log(gamma) ** 2, rtol=1e-4
+    )
+    np.testing.assert_allclose(log_grad("log", near), log_grad("log", far), rtol=1e-3)
+    assert log_grad("log", far) < 0
+    assert abs(log_grad("mse", far)) < 0.1 * abs(log_grad("mse", near))
+    # clipped at LOG_FLOOR: a zero target is finite, as is the loss of q = 0
+    assert jnp.isfinite(td_loss(jnp.float32(0.0), jnp.float32(0.0), "log"))
+    assert jnp.isfinite(td_loss(jnp.float32(0.5), jnp.float32(0.0), "log"))
 
 
 def test_td_loss_rejects_unknown_kind():

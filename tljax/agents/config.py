@@ -69,7 +69,7 @@ class PretrainConfig:
     # the online params (on the same episodes). Training itself (and the curriculum, promoted
     # on the online params) is unchanged. None: no average, the online params are the shield.
     ema_tau: float | None = None
-    loss: str = "bce"
+    loss: str = "bce"  # one of dqn.LOSSES: "mse", "huber", "bce", "log" (see dqn.td_loss)
     huber_delta: float = 1.0
     double_dqn: bool = False  # True costs one more forward pass per update
     # True: an action that cannot move the agent (env.action_mask: into a wall or a locked door)

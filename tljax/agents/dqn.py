@@ -21,7 +21,8 @@ import optax
 
 from tljax.logic import TaskState, path_lengths
 
-LOSSES = ("mse", "huber", "bce")
+LOSSES = ("mse", "huber", "bce", "log")
+LOG_FLOOR = 1e-6  # "log" loss: values are clipped here before the log (gamma^270 at 0.95)
 
 
 def reach_target(
@@ -128,9 +129,12 @@ def td_loss(
     Args:
         q: ``float[...]`` predictions.
         target: ``float[...]`` targets.
-        kind: ``"mse"`` (0.5 * squared error), ``"huber"`` or ``"bce"`` (cross-entropy with soft
-            targets; sharper gradients where the sigmoid saturates).
-        huber_delta: Huber threshold.
+        kind: ``"mse"`` (0.5 * squared error), ``"huber"``, ``"bce"`` (cross-entropy with soft
+            targets; sharper gradients where the sigmoid saturates) or ``"log"`` (Huber between
+            ``log q`` and ``log target``, both clipped to ``LOG_FLOOR``: TD error in units of
+            moves, ``log gamma`` each, whatever the distance to the goal; cf. van Seijen et al.
+            2019, "Using a logarithmic mapping to enable lower discount factors in RL").
+        huber_delta: Huber threshold (for ``"log"``, in log units).
 
     Returns:
         ``float32[...]`` losses.
@@ -143,6 +147,9 @@ def td_loss(
     if kind == "bce":
         q = jnp.clip(q, 1e-6, 1.0 - 1e-6)
         return -(target * jnp.log(q) + (1.0 - target) * jnp.log1p(-q))
+    if kind == "log":
+        log_q = jnp.log(jnp.clip(q, LOG_FLOOR, 1.0))
+        return optax.huber_loss(log_q, jnp.log(jnp.clip(target, LOG_FLOOR, 1.0)), delta=huber_delta)
     raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
 
 
