@@ -127,7 +127,8 @@ def test_log_td_loss_weighs_an_error_in_moves_alike_near_and_far():
     )
     np.testing.assert_allclose(log_grad("log", near), log_grad("log", far), rtol=1e-3)
     assert log_grad("log", far) < 0
-    assert abs(log_grad("mse", far)) < 0.1 * abs(log_grad("mse", near))
+    for kind in ("mse", "bce"):
+        assert abs(log_grad(kind, far)) < 0.1 * abs(log_grad(kind, near))
     # clipped at LOG_FLOOR: a zero target is finite, as is the loss of q = 0
     assert jnp.isfinite(td_loss(jnp.float32(0.0), jnp.float32(0.0), "log"))
     assert jnp.isfinite(td_loss(jnp.float32(0.5), jnp.float32(0.0), "log"))
