@@ -22,7 +22,7 @@ import optax
 from tljax.logic import TaskState, path_lengths
 
 LOSSES = ("mse", "huber", "bce", "log")
-LOG_FLOOR = 1e-6  # "log" loss: values are clipped here before the log (gamma^270 at 0.95)
+LOG_FLOOR = 1e-6  # "bce" and "log" losses clip values here before a log (gamma^270 at 0.95)
 
 
 def reach_target(
@@ -145,7 +145,7 @@ def td_loss(
     if kind == "huber":
         return optax.huber_loss(q, target, delta=huber_delta)
     if kind == "bce":
-        q = jnp.clip(q, 1e-6, 1.0 - 1e-6)
+        q = jnp.clip(q, LOG_FLOOR, 1.0 - LOG_FLOOR)
         return -(target * jnp.log(q) + (1.0 - target) * jnp.log1p(-q))
     if kind == "log":
         log_q = jnp.log(jnp.clip(q, LOG_FLOOR, 1.0))

@@ -689,9 +689,10 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
             )
             ema_success = jnp.float32(-1.0)
         else:  # the average on the same key: the same layouts, tasks and tie-breaks
-            both = stack_params([state.params, state.ema_params])
             success_rate, ema_success = jax.lax.cond(
-                run_eval, lambda: jax.vmap(score)(both), lambda: jnp.full((2,), -1.0, jnp.float32)
+                run_eval,
+                lambda: jax.vmap(score)(stack_params([state.params, state.ema_params])),
+                lambda: jnp.full((2,), -1.0, jnp.float32),
             )
         top = config.top_level + (1 if config.mixed_phase else 0)
         promote = run_eval & (success_rate > config.promote_threshold) & (state.level < top)
