@@ -141,3 +141,29 @@ def test_steps_to_satisfy_follows_the_env_on_the_hand_built_layout(level_failure
     got = level_failures.start_value_errors(q, grid, np.array([2, 2]), [(0, 5)], gamma, num_letters)
     assert got[:2] == (10, False) and np.isclose(got[2], np.log(gamma**-1))
     assert level_failures.steps_to_satisfy(grid, (2, 3, 0, 0, (0,)), [(0, 5)], num_letters) == 11
+
+
+def test_probe_summary_bins_by_env_steps_with_an_offset(tmp_path):
+    """``maze_probes.summarise``: mean in-loop success per (bin, level), the env steps at which
+    each level was passed, a warm-started run's count shifted by its offset, rows before
+    ``from_steps`` left out."""
+    import csv
+
+    probes = experiment_scripts.load("maze_probes")
+    rows = [  # env_steps, level, eval_success, eval_level
+        (100, 1, 0.5, 1), (200, 1, -1.0, -1), (250, 1, 0.7, 1), (300, 2, 0.9, 1),
+        (400, 2, 0.2, 2), (600, 2, 0.4, 2),
+    ]  # fmt: skip
+    path = tmp_path / "log.csv"
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["env_steps", "level", "eval_success", "eval_level"])
+        writer.writeheader()
+        for steps, level, success, eval_level in rows:
+            writer.writerow({"env_steps": steps, "level": level, "eval_success": success,
+                             "eval_level": eval_level})  # fmt: skip
+    means, passed = probes.summarise(str(path), 250)
+    assert means == pytest.approx({(0, 1): 0.5, (250, 1): 0.8, (250, 2): 0.2, (500, 2): 0.4})
+    assert passed == {1: 300}
+    means, passed = probes.summarise(str(path), 250, offset=1000, from_steps=1300)
+    assert means == pytest.approx({(1250, 1): 0.9, (1250, 2): 0.2, (1500, 2): 0.4})
+    assert passed == {}

@@ -120,6 +120,11 @@ def test_evaluate_shield_cli(trained, tmp_path, capsys):
     branch = ["pretrain", "--config", str(config_file), "--out", str(tmp_path / "branch")]
     assert main([*branch, "--init-from", str(tmp_path / "none")]) == 2
     assert "holds no checkpoint" in capsys.readouterr().err
+    assert main([*branch, "--init-params", str(tmp_path / "none")]) == 2
+    assert "--init-params" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse: the two starts exclude each other
+        main([*branch, "--init-from", str(out), "--init-params", str(out)])
+    assert "not allowed with argument" in capsys.readouterr().err
     assert not (tmp_path / "branch").exists()
 
 

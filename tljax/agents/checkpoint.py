@@ -9,7 +9,7 @@ iteration, each with three items:
   when the run keeps one, ``ema_tau``), restorable without a template (``evaluate-shield`` and
   the online phase read only this);
 * ``meta``: JSON with the config, the iteration and the level (and, for a run branched with
-  ``--init-from``, where it started).
+  ``--init-from`` or warm-started with ``--init-params``, where it started).
 
 :func:`save_params` writes a step with ``params`` and ``meta`` alone, for a shield made outside
 training (a weight average): it evaluates like any other and cannot be resumed.

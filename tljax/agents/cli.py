@@ -30,9 +30,17 @@ def register(subparsers) -> None:
                    help="JSON object of PretrainConfig fields over the env's default config")
     p.add_argument("--out", default=None, help="output dir (default runs/<letter|maze>-shield/)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
-    p.add_argument("--init-from", metavar="DIR", default=None,
-                   help="start from the newest train state of the pretrain run in DIR, under "
-                        "this config (a branch: fields that keep the state's shapes may differ)")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--init-from", metavar="DIR", default=None,
+                       help="start from the newest train state of the pretrain run in DIR, "
+                            "under this config (a branch: fields that keep the state's shapes "
+                            "may differ)")
+    start.add_argument("--init-params", metavar="DIR", default=None,
+                       help="a fresh run whose networks start at the shield in DIR (a pretrain "
+                            "run or a params-only shield such as pretrained/maze-shield), at its "
+                            "curriculum level: a warm start, not a resume (new replay, optimiser "
+                            "and iteration count, so epsilon decays again unless the config's "
+                            "epsilon_start says otherwise)")
     p.add_argument("--ablation", choices=ABLATIONS, default="none")
     p.add_argument("--minutes", type=float, default=None, help="training wall-clock budget")
     p.add_argument("--total-iterations", type=int, default=None)
@@ -93,6 +101,7 @@ def run_pretrain(args: argparse.Namespace) -> int:
     try:
         results = pretrain(
             config, out, resume=args.resume, init_from=args.init_from,
+            init_params=args.init_params,
             progress=not args.no_progress,
             final_episodes=args.final_episodes,
         )  # fmt: skip

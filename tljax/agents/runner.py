@@ -166,6 +166,47 @@ def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, di
     return state, branch
 
 
+def _warm_start(config: PretrainConfig, key: jax.Array, source: str) -> tuple[Any, dict[str, Any]]:
+    """A fresh train state of ``config`` (its seed's envs and keys, an empty replay, a fresh
+    optimiser, iteration 0) whose networks start at the shield saved in ``source``: the online
+    and target params, and the weight average where ``config.ema_tau`` keeps one, are its params,
+    and the curriculum starts at its saved level (at most the config's last one), the first
+    tasks included. ``source`` is a pretrain ``--out`` dir, its ``checkpoints/``, or a shield
+    without a train state (``pretrained/maze-shield``, ``experiments/final_eval.py --save``).
+    Returns the state and a record of the start.
+
+    Raises:
+        ValueError: ``source`` holds no checkpoint, or its params do not fit ``config``'s network
+            (naming the config fields that differ from the source's).
+    """
+    nested = os.path.join(source, "checkpoints")
+    directory = nested if os.path.isdir(nested) else source
+    if checkpoint.latest_step(directory) is None:
+        raise ValueError(f"--init-params: {source} holds no checkpoint")
+    params, meta = checkpoint.restore_params(directory)
+    top = config.top_level + (1 if config.mixed_phase else 0)
+    level = min(int(meta["level"]), top)
+    state = jax.jit(make_train(config.replace(start_level=level)).init)(key)
+    fits = jax.tree.structure(params) == jax.tree.structure(state.params) and all(
+        (a.shape, a.dtype) == (b.shape, b.dtype)
+        for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(state.params), strict=True)
+    )
+    changed = _config_diff(config, meta)
+    if not fits:
+        raise ValueError(
+            f"--init-params: the params in {source} do not fit this config's network (fields "
+            f"that differ from theirs: {', '.join(changed) or 'none'})"
+        )
+    state = state.replace(
+        params=params,
+        target_params=jax.tree.map(jnp.copy, params),
+        ema_params=None if config.ema_tau is None else jax.tree.map(jnp.copy, params),
+    )
+    start = {"dir": source, "iteration": int(meta["iteration"]), "level": level,
+             "changed_fields": changed}  # fmt: skip
+    return state, start
+
+
 def _trim_log(log_path: str, iteration: int) -> float:
     """Drops the log rows after ``iteration`` (chunks that ran after the newest checkpoint was
     written, e.g. before a crash) and returns the training wall-clock of the last row kept."""
@@ -184,6 +225,7 @@ def pretrain(
     *,
     resume: bool = False,
     init_from: str | None = None,
+    init_params: str | None = None,
     progress: bool = True,
     final_episodes: int = 500,
 ) -> dict[str, Any]:
@@ -207,6 +249,11 @@ def pretrain(
             from a common point. The log starts with the source's rows up to that state;
             ``results.json`` and the checkpoints record ``init_from``. Once ``out_dir`` holds
             checkpoints, ``resume`` continues the branch and ``init_from`` is not read again.
+        init_params: a fresh run whose networks start at the shield saved in this dir, which
+            needs no train state (a warm start, see :func:`_warm_start`): everything else starts
+            afresh from ``config``, the iteration counter, ``learning_starts`` and the epsilon
+            schedule included, at the shield's curriculum level. ``results.json`` and the
+            checkpoints record ``init_params``; ``resume`` continues such a run like any other.
         progress: show a tqdm bar.
         final_episodes: episodes per level of the final evaluation.
 
@@ -217,11 +264,14 @@ def pretrain(
         ValueError: ``resume`` with a checkpoint whose config differs from ``config``; or a
             fresh run (no ``resume``) into an ``out_dir`` that already holds checkpoints (they
             would be overwritten), raised before anything is written; ``init_from`` without a
-            checkpoint or with a config that changes the state's shapes.
+            checkpoint or with a config that changes the state's shapes; ``init_params``
+            without a checkpoint or with params that do not fit the config's network; both.
     """
     from tqdm import tqdm
 
     ckpt_dir = os.path.join(out_dir, "checkpoints")
+    if init_from is not None and init_params is not None:
+        raise ValueError("--init-from and --init-params exclude each other: pass one")
     if not resume and os.path.isdir(ckpt_dir) and checkpoint.latest_step(ckpt_dir) is not None:
         raise ValueError(
             f"{out_dir} already holds a run's checkpoints: pass --resume to continue it, or "
@@ -232,22 +282,25 @@ def pretrain(
     template = jax.eval_shape(trainer.init, key)
     log_path = os.path.join(out_dir, "log.csv")
     resuming = resume and checkpoint.latest_step(ckpt_dir) is not None
-    branch = None  # where a branched run (init_from) started, kept in its checkpoints
+    origin = {}  # where a run branched (init_from) or warm-started (init_params) from
     if resuming:
         _, meta = checkpoint.restore_params(ckpt_dir)
         diff = _config_diff(config, meta)
         if diff:
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
         state = checkpoint.restore_state(ckpt_dir, template)
-        branch = meta.get("init_from")
+        origin = {k: meta[k] for k in ("init_from", "init_params") if k in meta}
     elif init_from is not None:
-        state, branch = _branch(config, template, init_from)
+        state, origin["init_from"] = _branch(config, template, init_from)
+    elif init_params is not None:
+        state, origin["init_params"] = _warm_start(config, key, init_params)
     else:
         state = jax.jit(trainer.init)(key)
     os.makedirs(out_dir, exist_ok=True)
-    if branch is not None and not resuming and os.path.exists(os.path.join(init_from, "log.csv")):
+    branched = "init_from" in origin and not resuming
+    if branched and os.path.exists(os.path.join(init_from, "log.csv")):
         shutil.copyfile(os.path.join(init_from, "log.csv"), log_path)
-    new_log = not ((resuming or branch is not None) and os.path.exists(log_path))
+    new_log = not ((resuming or branched) and os.path.exists(log_path))
     wall_before = 0.0 if new_log else _trim_log(log_path, int(state.iteration))
     k = config.chunk_iterations
     t0 = time.perf_counter()
@@ -274,9 +327,7 @@ def pretrain(
             row = _chunk_row(metrics, state, wall_before + now - start, now - c0, config)
             writer.writerow(row)
             f.flush()
-            meta = {"config": config.to_dict(), "level": int(state.level)}
-            if branch is not None:
-                meta["init_from"] = branch
+            meta = {"config": config.to_dict(), "level": int(state.level), **origin}
             checkpoint.save(ckpt_dir, state, meta)
             bar.update(n)
             postfix = {"level": row["level"], "eval": f"{float(state.last_eval):.2f}"}
@@ -305,8 +356,7 @@ def pretrain(
     }
     if config.ema_tau is not None:  # the figures above are the average's
         results["online"] = final_evaluation(trainer, state.params, final_episodes)
-    if branch is not None:
-        results["init_from"] = branch
+    results.update(origin)
     with open(os.path.join(out_dir, "results.json"), "w") as f:
         json.dump(results, f, indent=2)
     return results
