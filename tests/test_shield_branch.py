@@ -72,7 +72,7 @@ def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
     checkpoint.save_params(str(source / "checkpoints"), shield,
                            {"config": TINY.to_dict(), "level": 2}, 400)  # fmt: skip
     config = TINY.replace(ema_tau=0.1, seed=3)
-    state, start = _warm_start(config, jax.random.key(3), str(source))
+    state, start = _warm_start(make_train(config), jax.random.key(3), str(source))
     assert start == {"dir": str(source), "iteration": 400, "level": 2,
                      "changed_fields": ["ema_tau", "seed"]}  # fmt: skip
     for tree in (state.params, state.target_params, state.ema_params):
@@ -85,7 +85,8 @@ def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
     assert (np.asarray(path_lengths(state.envs.task)).max(axis=1) == 2).all()
     checkpoint.save_params(str(tmp_path / "late" / "checkpoints"), shield,
                            {"config": TINY.to_dict(), "level": 9}, 400)  # fmt: skip
-    assert _warm_start(TINY, jax.random.key(0), str(tmp_path / "late"))[1]["level"] == 3
+    late = _warm_start(make_train(TINY), jax.random.key(0), str(tmp_path / "late"))
+    assert late[1]["level"] == 3
 
     before = TINY.learning_starts // TINY.num_envs - 1  # iterations that take no update
     out = str(tmp_path / "warm")

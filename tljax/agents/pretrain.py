@@ -211,7 +211,8 @@ class Trainer(NamedTuple):
     Attributes:
         config: the config they were built from.
         network: the flax module (a :class:`ShieldEnsemble` of them with ``ensemble > 1``).
-        init: ``key -> TrainState``.
+        init: ``(key, level=None) -> TrainState``, a fresh state whose curriculum (and first
+            tasks) start at ``level`` (``int32[]``; None: ``config.start_level``).
         step: ``TrainState -> (TrainState, Metrics)``, one iteration.
         run: ``(TrainState, num_iterations) -> (TrainState, Metrics[num_iterations])``, a scan of
             ``step`` (``num_iterations`` static).
@@ -372,10 +373,10 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
         explore = jax.random.uniform(key_eps, action.shape) < epsilon
         return jnp.where(explore, uniform_action(key_rand, mask, action.shape[0]), action)
 
-    def init(key: jax.Array) -> TrainState:
+    def init(key: jax.Array, level: jax.Array | None = None) -> TrainState:
         key_net, key_env, key_task, key_next = jax.random.split(key, 4)
         obs, env_state = v_reset(jax.random.split(key_env, n_envs), train_params)
-        level = jnp.int32(config.start_level)
+        level = jnp.asarray(config.start_level if level is None else level, jnp.int32)
         task = jax.vmap(sample_level_task, in_axes=(0, None))(
             jax.random.split(key_task, n_envs), level
         )

@@ -134,6 +134,15 @@ def _with_average(state: TrainState, config: PretrainConfig) -> TrainState:
     return state
 
 
+def _same_layout(tree: Any, template: Any) -> bool:
+    """Whether ``tree`` has ``template``'s structure and every leaf its shape and dtype (arrays
+    or ``jax.ShapeDtypeStruct``)."""
+    return jax.tree.structure(tree) == jax.tree.structure(template) and all(
+        (a.shape, a.dtype) == (b.shape, b.dtype)
+        for a, b in zip(jax.tree.leaves(tree), jax.tree.leaves(template), strict=True)
+    )
+
+
 def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, dict[str, Any]]:
     """The newest train state of the run in ``source``, restored as ``template`` (the state of
     ``config``), and a record of the branch point. The branch may start or stop the weight
@@ -152,11 +161,7 @@ def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, di
         make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
     )
     adapted = jax.eval_shape(lambda s: _with_average(s, config), saved_template)
-    same = jax.tree.structure(adapted) == jax.tree.structure(template) and all(
-        (a.shape, a.dtype) == (b.shape, b.dtype)
-        for a, b in zip(jax.tree.leaves(adapted), jax.tree.leaves(template), strict=True)
-    )
-    if not same:
+    if not _same_layout(adapted, template):
         raise ValueError(
             f"--init-from: field(s) {', '.join(changed)} change the train state's shapes, so "
             f"the state of {source} cannot carry over"
@@ -166,9 +171,9 @@ def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, di
     return state, branch
 
 
-def _warm_start(config: PretrainConfig, key: jax.Array, source: str) -> tuple[Any, dict[str, Any]]:
-    """A fresh train state of ``config`` (its seed's envs and keys, an empty replay, a fresh
-    optimiser, iteration 0) whose networks start at the shield saved in ``source``: the online
+def _warm_start(trainer: Trainer, key: jax.Array, source: str) -> tuple[Any, dict[str, Any]]:
+    """A fresh train state of ``trainer.config`` (its seed's envs and keys, an empty replay, a
+    fresh optimiser, iteration 0) whose networks start at the shield saved in ``source``: the online
     and target params, and the weight average where ``config.ema_tau`` keeps one, are its params,
     and the curriculum starts at its saved level (at most the config's last one), the first
     tasks included. ``source`` is a pretrain ``--out`` dir, its ``checkpoints/``, or a shield
@@ -184,15 +189,12 @@ def _warm_start(config: PretrainConfig, key: jax.Array, source: str) -> tuple[An
     if checkpoint.latest_step(directory) is None:
         raise ValueError(f"--init-params: {source} holds no checkpoint")
     params, meta = checkpoint.restore_params(directory)
+    config = trainer.config
     top = config.top_level + (1 if config.mixed_phase else 0)
     level = min(int(meta["level"]), top)
-    state = jax.jit(make_train(config.replace(start_level=level)).init)(key)
-    fits = jax.tree.structure(params) == jax.tree.structure(state.params) and all(
-        (a.shape, a.dtype) == (b.shape, b.dtype)
-        for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(state.params), strict=True)
-    )
+    state = jax.jit(trainer.init)(key, jnp.int32(level))
     changed = _config_diff(config, meta)
-    if not fits:
+    if not _same_layout(params, state.params):
         raise ValueError(
             f"--init-params: the params in {source} do not fit this config's network (fields "
             f"that differ from theirs: {', '.join(changed) or 'none'})"
@@ -293,7 +295,7 @@ def pretrain(
     elif init_from is not None:
         state, origin["init_from"] = _branch(config, template, init_from)
     elif init_params is not None:
-        state, origin["init_params"] = _warm_start(config, key, init_params)
+        state, origin["init_params"] = _warm_start(trainer, key, init_params)
     else:
         state = jax.jit(trainer.init)(key)
     os.makedirs(out_dir, exist_ok=True)
