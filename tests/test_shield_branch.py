@@ -109,6 +109,10 @@ def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
     with pytest.raises(ValueError, match=r"do not fit .*hidden"):
         pretrain(TINY.replace(hidden=64), str(tmp_path / "wider"), init_params=str(source),
                  progress=False)  # fmt: skip
+    checkpoint.save_params(str(tmp_path / "nolevel" / "checkpoints"), shield,
+                           {"config": TINY.to_dict()}, 400)  # fmt: skip
+    with pytest.raises(ValueError, match="names no curriculum level"):
+        pretrain(TINY, str(tmp_path / "none"), init_params=str(tmp_path / "nolevel"))
     with pytest.raises(ValueError, match="--init-params: .* holds no checkpoint"):
         pretrain(TINY, str(tmp_path / "none"), init_params=str(tmp_path / "missing"))
     with pytest.raises(ValueError, match="exclude each other"):

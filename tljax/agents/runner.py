@@ -181,14 +181,17 @@ def _warm_start(trainer: Trainer, key: jax.Array, source: str) -> tuple[Any, dic
     Returns the state and a record of the start.
 
     Raises:
-        ValueError: ``source`` holds no checkpoint, or its params do not fit ``config``'s network
-            (naming the config fields that differ from the source's).
+        ValueError: ``source`` holds no checkpoint or one whose meta has no level, or its params
+            do not fit ``config``'s network (naming the config fields that differ from the
+            source's).
     """
     nested = os.path.join(source, "checkpoints")
     directory = nested if os.path.isdir(nested) else source
     if checkpoint.latest_step(directory) is None:
         raise ValueError(f"--init-params: {source} holds no checkpoint")
     params, meta = checkpoint.restore_params(directory)
+    if not isinstance(meta.get("level"), int):
+        raise ValueError(f"--init-params: the meta of {source} names no curriculum level")
     config = trainer.config
     top = config.top_level + (1 if config.mixed_phase else 0)
     level = min(int(meta["level"]), top)
