@@ -7,15 +7,28 @@ default suite went from 621 s to 436 s on a fresh clone. It changes no floating-
 (no fast math either way). Set before any test module imports jax;
 an ``XLA_FLAGS`` already set by the caller is kept and extended.
 
+Many tests compile the same programs (``pretrain`` on ``TINY`` builds and compiles its chunk and
+its evaluation anew on every call), so the session also keeps JAX's persistent compilation cache
+in ``.pytest_cache/jax-compile`` (unless ``JAX_COMPILATION_CACHE_DIR`` says otherwise), shared by
+the xdist workers: a program compiled once is loaded, not compiled again, by the next call, the
+next test or the next run. A cache entry is keyed by the program, the flags and the jax version,
+so results do not depend on it. A fresh clone starts with it empty.
+
 The fixtures below are the tiny pre-training run (``shield_tiny.TINY``) that
-test_shield_train.py and test_shield_branch.py share, built once per module.
+test_shield_train.py, test_shield_branch.py and test_shield_warm_start.py share, built once per
+module.
 """
 
 import os
+import pathlib
 
 _FLAG = "--xla_backend_optimization_level=0"
 if _FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR",
+    str(pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compile"),
+)
 
 import chex  # noqa: E402 (after the XLA flags)
 import jax  # noqa: E402

@@ -12,7 +12,6 @@ from shield_tiny import CHUNK, TINY
 
 from tljax.agents import checkpoint
 from tljax.agents.pretrain import make_train
-from tljax.logic import path_lengths
 
 
 def test_branch_init_from(trained, tmp_path):
@@ -56,68 +55,6 @@ def test_branch_init_from(trained, tmp_path):
     with pytest.raises(ValueError, match="holds no checkpoint"):
         pretrain(TINY, str(tmp_path / "none"), init_from=str(tmp_path / "missing"))
     assert not (tmp_path / "bigger").exists() and not (tmp_path / "none").exists()
-
-
-def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
-    """``init_params`` starts a fresh run of its config (iteration 0, empty replay, fresh
-    optimiser, envs and keys of its seed) whose online, target and averaged networks are a saved
-    shield's params, at the shield's level (capped at the config's last). Until
-    ``learning_starts`` nothing trains them, so the run's final evaluation is the shield's own;
-    ``resume`` then trains on and keeps the record. Params of another shape are refused."""
-    from tljax.agents.runner import _warm_start, final_evaluation, pretrain
-
-    states, _ = trained
-    shield = states[-1].params
-    source = tmp_path / "shield"  # a shield without a train state, as final_eval.py --save
-    checkpoint.save_params(str(source / "checkpoints"), shield,
-                           {"config": TINY.to_dict(), "level": 2}, 400)  # fmt: skip
-    config = TINY.replace(ema_tau=0.1, seed=3)
-    state, start = _warm_start(make_train(config), jax.random.key(3), str(source))
-    assert start == {"dir": str(source), "iteration": 400, "level": 2,
-                     "changed_fields": ["ema_tau", "seed"]}  # fmt: skip
-    for tree in (state.params, state.target_params, state.ema_params):
-        chex.assert_trees_all_equal(tree, shield)
-    fresh = jax.jit(make_train(config.replace(start_level=2)).init)(jax.random.key(3))
-    assert int(state.iteration) == 0 and int(state.updates) == 0 and int(state.replay.size) == 0
-    assert int(state.level) == 2
-    chex.assert_trees_all_equal(state.envs, fresh.envs)  # the first tasks are level 2's
-    chex.assert_trees_all_equal(state.opt_state, fresh.opt_state)
-    assert (np.asarray(path_lengths(state.envs.task)).max(axis=1) == 2).all()
-    checkpoint.save_params(str(tmp_path / "late" / "checkpoints"), shield,
-                           {"config": TINY.to_dict(), "level": 9}, 400)  # fmt: skip
-    late = _warm_start(make_train(TINY), jax.random.key(0), str(tmp_path / "late"))
-    assert late[1]["level"] == 3
-
-    before = TINY.learning_starts // TINY.num_envs - 1  # iterations that take no update
-    out = str(tmp_path / "warm")
-    warm = pretrain(TINY.replace(total_iterations=before), out, init_params=str(source),
-                    progress=False, final_episodes=32)  # fmt: skip
-    assert warm["updates"] == 0 and warm["iterations"] == before
-    assert warm["init_params"] == {**start, "changed_fields": []}
-    expected = final_evaluation(make_train(TINY), shield, 32)
-    assert {k: warm[k] for k in expected} == expected
-    params, meta = checkpoint.restore_params(str(tmp_path / "warm" / "checkpoints"))
-    chex.assert_trees_all_equal(params, jax.tree.map(np.asarray, shield))
-    assert meta["init_params"] == warm["init_params"]
-    on = pretrain(TINY.replace(total_iterations=CHUNK), out, resume=True, progress=False,
-                  final_episodes=32)  # fmt: skip
-    assert on["updates"] == CHUNK - before and on["init_params"] == warm["init_params"]
-    trained_on, _ = checkpoint.restore_params(str(tmp_path / "warm" / "checkpoints"))
-    differs = jax.tree.map(lambda a, b: not np.array_equal(a, b), trained_on, params)
-    assert all(jax.tree.leaves(differs))
-
-    with pytest.raises(ValueError, match=r"do not fit .*hidden"):
-        pretrain(TINY.replace(hidden=64), str(tmp_path / "wider"), init_params=str(source),
-                 progress=False)  # fmt: skip
-    checkpoint.save_params(str(tmp_path / "nolevel" / "checkpoints"), shield,
-                           {"config": TINY.to_dict()}, 400)  # fmt: skip
-    with pytest.raises(ValueError, match="names no curriculum level"):
-        pretrain(TINY, str(tmp_path / "none"), init_params=str(tmp_path / "nolevel"))
-    with pytest.raises(ValueError, match="--init-params: .* holds no checkpoint"):
-        pretrain(TINY, str(tmp_path / "none"), init_params=str(tmp_path / "missing"))
-    with pytest.raises(ValueError, match="exclude each other"):
-        pretrain(TINY, str(tmp_path / "both"), init_from=out, init_params=str(source))
-    assert not any((tmp_path / d).exists() for d in ("wider", "none", "both"))
 
 
 def test_weight_average_tracks_the_online_params_and_changes_nothing_else(trainer, trained):

@@ -126,6 +126,12 @@ def test_evaluate_shield_cli(trained, tmp_path, capsys):
         main([*branch, "--init-from", str(out), "--init-params", str(out)])
     assert "not allowed with argument" in capsys.readouterr().err
     assert not (tmp_path / "branch").exists()
+    carry = ["export-state", "--checkpoint", str(out), "--out", str(tmp_path / "carry")]
+    assert main(carry) == 0
+    exported = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert exported["iteration"] == int(states[-1].iteration) and exported["bytes"] > 0
+    assert main(carry) == 2
+    assert "already holds a checkpoint" in capsys.readouterr().err
 
 
 def test_config_validation():

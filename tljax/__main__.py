@@ -1,4 +1,4 @@
-"""Command line: ``python -m tljax {learn,pretrain,evaluate-shield} ...``.
+"""Command line: ``python -m tljax {learn,pretrain,evaluate-shield,export-state} ...``.
 
 Each subcommand lives with the part of tljax it drives; this module only dispatches.
 """
@@ -13,7 +13,7 @@ import sys
 # subcommands with ``set_defaults(func=run)``, where ``run(args) -> int``.
 SUBCOMMAND_MODULES = (
     ("tljax.learn.cli", "learn"),
-    ("tljax.agents.cli", "pretrain, evaluate-shield"),
+    ("tljax.agents.cli", "pretrain, evaluate-shield, export-state"),
 )
 
 

@@ -11,6 +11,11 @@ iteration, each with three items:
 * ``meta``: JSON with the config, the iteration and the level (and, for a run branched with
   ``--init-from`` or warm-started with ``--init-params``, where it started).
 
+``save(..., replay=False)`` leaves the replay buffer out of ``state`` (most of a Maze
+checkpoint: 10 of its 11 MB) and says so in ``meta`` (``without_replay``): such a checkpoint
+cannot be resumed exactly, but a branch (``--init-from``) carries everything else over and
+refills the replay (``python -m tljax export-state``).
+
 :func:`save_params` writes a step with ``params`` and ``meta`` alone, for a shield made outside
 training (a weight average): it evaluates like any other and cannot be resumed.
 
@@ -81,13 +86,14 @@ def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
     )
 
 
-def save(directory: str, state: Any, meta: dict[str, Any]) -> int:
+def save(directory: str, state: Any, meta: dict[str, Any], *, replay: bool = True) -> int:
     """Saves ``state`` (a TrainState) under step ``int(state.iteration)``.
 
     Args:
         directory: checkpoint root.
         state: the train state.
         meta: JSON-ready metadata (config, level, ...).
+        replay: keep the replay buffer; False leaves it out and sets ``meta["without_replay"]``.
 
     Returns:
         The step written.
@@ -95,6 +101,8 @@ def save(directory: str, state: Any, meta: dict[str, Any]) -> int:
     from tljax.agents.pretrain import shield_params  # pretrain does not import checkpoint
 
     step = int(state.iteration)
+    if not replay:
+        state, meta = state.replace(replay=None), {**meta, "without_replay": True}
     items = {"state": _fields(keys_to_data(state)), "params": shield_params(state)}
     return _save(directory, step, meta, **{k: ocp.args.StandardSave(v) for k, v in items.items()})
 
@@ -145,15 +153,32 @@ def _restore(directory: str, step: int, args: ocp.args.Composite) -> Any:
             ) from error
 
 
-def restore_state(directory: str, template: Any, step: int | None = None) -> Any:
+def restore_state(
+    directory: str, template: Any, step: int | None = None, *, without_replay: bool = False
+) -> Any:
     """Restores a full TrainState shaped like ``template`` (e.g. ``jax.eval_shape(init, key)``).
 
+    Args:
+        directory: checkpoint root.
+        template: the state's shapes.
+        step: the step (default: the newest).
+        without_replay: accept a checkpoint saved without its replay (``save(..., replay=False)``);
+            its state then has ``replay=None``.
+
     Raises:
-        ValueError: ``directory`` holds no checkpoint, or it is damaged.
+        ValueError: ``directory`` holds no checkpoint, or it is damaged, or it was saved without
+            its replay and ``without_replay`` is False.
     """
     step = latest_step(directory) if step is None else step
     if step is None:
         raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    if read_meta(directory, step).get("without_replay"):
+        if not without_replay:
+            raise ValueError(
+                f"checkpoint {directory!r} step {step} was saved without its replay buffer, so it "
+                "cannot be resumed exactly: branch from it (--init-from), which refills the replay"
+            )
+        template = template.replace(replay=None)
     shapes = jax.eval_shape(keys_to_data, template)
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), shapes)
     restored = _restore(
@@ -163,6 +188,18 @@ def restore_state(directory: str, template: Any, step: int | None = None) -> Any
     if dataclasses.is_dataclass(abstract):
         state = dataclasses.replace(abstract, **state)
     return data_to_keys(state, template)
+
+
+def read_meta(directory: str, step: int | None = None) -> dict[str, Any]:
+    """The ``meta`` item of ``step`` (default: the newest).
+
+    Raises:
+        ValueError: ``directory`` holds no checkpoint, or it is damaged.
+    """
+    step = latest_step(directory) if step is None else step
+    if step is None:
+        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    return dict(_restore(directory, step, ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"])
 
 
 def restore_params(directory: str, step: int | None = None) -> tuple[Any, dict[str, Any]]:

@@ -1,4 +1,4 @@
-"""Subcommands ``pretrain`` and ``evaluate-shield`` of ``python -m tljax``.
+"""Subcommands ``pretrain``, ``evaluate-shield`` and ``export-state`` of ``python -m tljax``.
 
 ``python -m tljax pretrain`` trains the Letter shield with the embedded default config
 (:func:`tljax.agents.config.default_config`), saving orbax checkpoints, ``log.csv`` and
@@ -7,7 +7,9 @@ level. ``python -m tljax evaluate-shield --checkpoint DIR --env Letter-7x7 --lev
 --seed S`` prints one JSON line with the greedy success rate on fresh layouts and fresh tasks,
 under the saved run's policy (blocked actions masked where its config has ``mask_blocked_actions``;
 the line says which). ``--checkpoint DIR DIR ...`` scores shields of one shape together, acting
-on the mean of their Q-values (an output ensemble).
+on the mean of their Q-values (an output ensemble). ``python -m tljax export-state --checkpoint
+RUN_DIR --out DIR`` writes the run's newest train state without its replay buffer (a Maze run's
+11 MB become about 1 MB), which ``pretrain --init-from DIR`` continues elsewhere.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from tljax.agents.config import ABLATIONS, PretrainConfig, default_config, with_
 
 
 def register(subparsers) -> None:
-    """Adds ``pretrain`` and ``evaluate-shield`` to an argparse subparsers object."""
+    """Adds ``pretrain``, ``evaluate-shield`` and ``export-state`` to an argparse subparsers."""
     p = subparsers.add_parser("pretrain", help="pre-train the shield (DQN + temporal-logic HER)")
     p.add_argument("--env", default=None,
                    help="Letter-7x7 (default), Maze-11x11, ...; overrides the config file's")
@@ -64,6 +66,14 @@ def register(subparsers) -> None:
     e.add_argument("--epsilon", type=float, default=0.0,
                    help="share of random actions (default 0: greedy, as in training's evaluation)")
     e.set_defaults(func=run_evaluate)
+
+    x = subparsers.add_parser(
+        "export-state", help="a run's newest train state without its replay, to carry it on"
+    )
+    x.add_argument("--checkpoint", required=True, metavar="DIR", help="a pretrain --out dir")
+    x.add_argument("--out", required=True, metavar="DIR",
+                   help="new dir for the state (pretrain --init-from DIR continues the run)")
+    x.set_defaults(func=run_export)
 
 
 def build_config(args: argparse.Namespace) -> PretrainConfig:
@@ -211,6 +221,19 @@ def run_evaluate(args: argparse.Namespace) -> int:
         )  # fmt: skip
     except ValueError as error:
         print(f"evaluate-shield: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Runs ``export-state``; prints one JSON line (the dir, the iteration, the bytes written)."""
+    from tljax.agents.runner import export_state
+
+    try:
+        result = export_state(args.checkpoint, args.out)
+    except ValueError as error:
+        print(f"export-state: {error}", file=sys.stderr)
         return 2
     print(json.dumps(result))
     return 0

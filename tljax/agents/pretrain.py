@@ -216,11 +216,13 @@ class Trainer(NamedTuple):
         step: ``TrainState -> (TrainState, Metrics)``, one iteration.
         run: ``(TrainState, num_iterations) -> (TrainState, Metrics[num_iterations])``, a scan of
             ``step`` (``num_iterations`` static).
-        make_chunk: ``(size, *, seeds=False) -> chunk`` where ``chunk(state, n) -> (TrainState,
-            Metrics[size])`` runs the first ``n <= size`` iterations of a scan of static length
-            ``size`` (``n`` is traced: one compile serves every ``n``; metrics of skipped
-            iterations are zeros with ``level = -1``). With ``seeds=True`` the state is a stack
-            of independent runs (``jax.vmap(init)(keys)``, leading axis ``[num_seeds]``) stepped
+        make_chunk: ``(size, *, seeds=False) -> chunk`` where ``chunk(state, n, updates_from=0)
+            -> (TrainState, Metrics[size])`` runs the first ``n <= size`` iterations of a scan
+            of static length ``size`` (``n`` is traced: one compile serves every ``n``; metrics
+            of skipped iterations are zeros with ``level = -1``), taking no update in iterations
+            before ``updates_from`` (traced too; the refill of a new replay, see
+            :func:`tljax.agents.runner.pretrain`). With ``seeds=True`` the state is a stack of
+            independent runs (``jax.vmap(init)(keys)``, leading axis ``[num_seeds]``) stepped
             together under ``vmap``; metrics get a ``[size, num_seeds]`` shape. All seeds share
             the iteration counter, so the update and evaluation conditionals stay conditionals;
             each seed equals its own single-seed run up to float rounding.
@@ -595,9 +597,12 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
         flat = jax.tree.map(lambda x: x.reshape(n_envs * n, *x.shape[2:]), batch)
         return replay_add(replay, flat, valid.reshape(-1))
 
-    def step_at(state: TrainState, iteration: jax.Array) -> tuple[TrainState, Metrics]:
+    def step_at(
+        state: TrainState, iteration: jax.Array, updates_from: jax.Array | int = 0
+    ) -> tuple[TrainState, Metrics]:
         """One iteration; ``iteration`` (== ``state.iteration``) drives the ``lax.cond``s, so
-        that under ``vmap(step_at, in_axes=(0, None))`` they stay conditionals."""
+        that under ``vmap(step_at, in_axes=(0, None, None))`` they stay conditionals. No update
+        is taken before ``learning_starts`` env steps nor before iteration ``updates_from``."""
         keys = jax.random.split(state.key, 9)
         key_next, key_eps, key_act, key_rand, key_env, key_reset, key_her, key_upd, key_eval = keys
         envs = state.envs
@@ -672,7 +677,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
                 losses.append(loss)
             return s, jnp.mean(jnp.stack(losses))
 
-        ready = (iteration + 1) * n_envs >= config.learning_starts
+        ready = ((iteration + 1) * n_envs >= config.learning_starts) & (iteration >= updates_from)
         state, loss = jax.lax.cond(
             ready, do_updates, lambda s: (s, jnp.zeros((), jnp.float32)), state
         )
@@ -720,15 +725,20 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
     def step(state: TrainState) -> tuple[TrainState, Metrics]:
         return step_at(state, state.iteration)
 
-    multi_step = jax.vmap(step_at, in_axes=(0, None))
+    multi_step = jax.vmap(step_at, in_axes=(0, None, None))
 
     def run(state: TrainState, num_iterations: int) -> tuple[TrainState, Metrics]:
         return jax.lax.scan(lambda s, _: step(s), state, None, length=num_iterations)
 
     def make_chunk(size: int, *, seeds: bool = False):
-        one_step = (lambda s: multi_step(s, s.iteration[0])) if seeds else step
+        def chunk(
+            state: TrainState, num_iterations: jax.Array, updates_from: jax.Array | int = 0
+        ) -> tuple[TrainState, Metrics]:
+            def one_step(s: TrainState) -> tuple[TrainState, Metrics]:
+                if seeds:
+                    return multi_step(s, s.iteration[0], updates_from)
+                return step_at(s, s.iteration, updates_from)
 
-        def chunk(state: TrainState, num_iterations: jax.Array) -> tuple[TrainState, Metrics]:
             def skip(s: TrainState) -> tuple[TrainState, Metrics]:
                 _, zeros = jax.eval_shape(one_step, s)
                 zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)

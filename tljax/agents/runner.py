@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import shutil
 import time
@@ -146,7 +147,12 @@ def _same_layout(tree: Any, template: Any) -> bool:
 def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, dict[str, Any]]:
     """The newest train state of the run in ``source``, restored as ``template`` (the state of
     ``config``), and a record of the branch point. The branch may start or stop the weight
-    average (``ema_tau``), see :func:`_with_average`.
+    average (``ema_tau``), see :func:`_with_average`. A state saved without its replay
+    (:func:`export_state`) gets an empty one, and the record a ``refill_until`` iteration:
+    :func:`pretrain` takes no update before it (``buffer_capacity / num_envs`` iterations, the
+    env steps that fill the buffer; the iterations act, store, relabel, evaluate and promote as
+    ever), so the first updates sample a replay as full as the source's was, of the restored
+    policy's own play.
 
     Raises:
         ValueError: ``source`` holds no checkpoint, or ``config`` changes the train state's
@@ -161,14 +167,62 @@ def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, di
         make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
     )
     adapted = jax.eval_shape(lambda s: _with_average(s, config), saved_template)
-    if not _same_layout(adapted, template):
+    compact = bool(meta.get("without_replay"))  # then the replay is new: any capacity will do
+
+    def layout(s: Any) -> Any:
+        return s.replace(replay=None) if compact else s
+
+    if not _same_layout(layout(adapted), layout(template)):
         raise ValueError(
             f"--init-from: field(s) {', '.join(changed)} change the train state's shapes, so "
             f"the state of {source} cannot carry over"
         )
-    state = _with_average(checkpoint.restore_state(src_ckpt, saved_template), config)
+    state = checkpoint.restore_state(src_ckpt, saved_template, without_replay=True)
     branch = {"dir": source, "iteration": int(state.iteration), "changed_fields": changed}
-    return state, branch
+    if compact:
+        empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), template.replay)
+        state = state.replace(replay=empty)
+        refill = math.ceil(config.buffer_capacity / config.num_envs)
+        branch["refill_until"] = branch["iteration"] + refill
+    return _with_average(state, config), branch
+
+
+def export_state(run_dir: str, out_dir: str) -> dict[str, Any]:
+    """Writes the newest train state of the run in ``run_dir`` to ``out_dir`` without its replay
+    buffer (``out_dir/checkpoints``, with the run's meta, and its ``log.csv`` up to that state):
+    a few MB that carry a run to another machine, where ``pretrain --init-from out_dir``
+    continues it (see :func:`_branch`; not bit-exact, as the replay is refilled).
+
+    Returns:
+        ``{"dir", "iteration", "bytes"}`` of what was written.
+
+    Raises:
+        ValueError: ``run_dir`` holds no checkpoint, its newest one has no replay to drop, or
+            ``out_dir`` already holds a checkpoint.
+    """
+    src_ckpt = os.path.join(run_dir, "checkpoints")
+    if checkpoint.latest_step(src_ckpt) is None:
+        raise ValueError(f"export-state: {run_dir} holds no checkpoint")
+    out_ckpt = os.path.join(out_dir, "checkpoints")
+    if checkpoint.latest_step(out_ckpt) is not None:
+        raise ValueError(f"export-state: {out_dir} already holds a checkpoint; pick another dir")
+    meta = checkpoint.read_meta(src_ckpt)
+    if meta.get("without_replay"):
+        raise ValueError(f"export-state: {run_dir} was already saved without its replay")
+    config = PretrainConfig.from_dict(meta["config"])
+    template = jax.eval_shape(make_train(config).init, jax.random.key(0))
+    state = checkpoint.restore_state(src_ckpt, template)
+    meta.pop("iteration")
+    checkpoint.save(out_ckpt, state, meta, replay=False)
+    if os.path.exists(os.path.join(run_dir, "log.csv")):
+        shutil.copyfile(os.path.join(run_dir, "log.csv"), os.path.join(out_dir, "log.csv"))
+        _trim_log(os.path.join(out_dir, "log.csv"), int(state.iteration))
+    written = sum(
+        os.path.getsize(os.path.join(root, name))
+        for root, _, names in os.walk(out_dir)
+        for name in names
+    )
+    return {"dir": out_dir, "iteration": int(state.iteration), "bytes": written}
 
 
 def _warm_start(trainer: Trainer, key: jax.Array, source: str) -> tuple[Any, dict[str, Any]]:
@@ -254,6 +308,9 @@ def pretrain(
             from a common point. The log starts with the source's rows up to that state;
             ``results.json`` and the checkpoints record ``init_from``. Once ``out_dir`` holds
             checkpoints, ``resume`` continues the branch and ``init_from`` is not read again.
+            A state saved without its replay (:func:`export_state`) starts with an empty one
+            and takes no update until ``init_from["refill_until"]`` (see :func:`_branch`), which
+            ``resume`` keeps.
         init_params: a fresh run whose networks start at the shield saved in this dir, which
             needs no train state (a warm start, see :func:`_warm_start`): everything else starts
             afresh from ``config``, the iteration counter, ``learning_starts`` and the epsilon
@@ -308,9 +365,12 @@ def pretrain(
     new_log = not ((resuming or branched) and os.path.exists(log_path))
     wall_before = 0.0 if new_log else _trim_log(log_path, int(state.iteration))
     k = config.chunk_iterations
+    updates_from = jnp.int32(origin.get("init_from", {}).get("refill_until", 0))
     t0 = time.perf_counter()
     chunk = (
-        jax.jit(trainer.make_chunk(k), donate_argnums=0).lower(state, jnp.int32(k)).compile()
+        jax.jit(trainer.make_chunk(k), donate_argnums=0)
+        .lower(state, jnp.int32(k), updates_from)
+        .compile()
     )
     compile_s = time.perf_counter() - t0
     total = config.total_iterations
@@ -326,7 +386,7 @@ def pretrain(
         while int(state.iteration) < total:
             c0 = time.perf_counter()
             n = min(k, total - int(state.iteration))
-            state, metrics = chunk(state, jnp.int32(n))
+            state, metrics = chunk(state, jnp.int32(n), updates_from)
             jax.block_until_ready(state)
             now = time.perf_counter()
             row = _chunk_row(metrics, state, wall_before + now - start, now - c0, config)
