@@ -161,7 +161,7 @@ def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, di
     src_ckpt = os.path.join(source, "checkpoints")
     if checkpoint.latest_step(src_ckpt) is None:
         raise ValueError(f"--init-from: {source} holds no checkpoint")
-    _, meta = checkpoint.restore_params(src_ckpt)
+    meta = checkpoint.read_meta(src_ckpt)
     changed = _config_diff(config, meta)
     saved_template = jax.eval_shape(
         make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
@@ -346,7 +346,7 @@ def pretrain(
     resuming = resume and checkpoint.latest_step(ckpt_dir) is not None
     origin = {}  # where a run branched (init_from) or warm-started (init_params) from
     if resuming:
-        _, meta = checkpoint.restore_params(ckpt_dir)
+        meta = checkpoint.read_meta(ckpt_dir)
         diff = _config_diff(config, meta)
         if diff:
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
