@@ -42,7 +42,11 @@ def test_a_state_exported_without_its_replay_carries_a_run_on(trained, tmp_path)
     export = tmp_path / "export"
     written = export_state(str(source), str(export))
     assert written == {"dir": str(export), "iteration": 100, "bytes": _bytes(export)}
-    assert _bytes(export) < _bytes(source)
+    import orbax.checkpoint as ocp
+
+    raw = checkpoint._restore(str(export / "checkpoints"), 100,
+                              ocp.args.Composite(state=ocp.args.StandardRestore()))  # fmt: skip
+    assert "replay" not in raw["state"] and "params" in raw["state"]  # the saved tree itself
     template = jax.eval_shape(make_train(TINY).init, jax.random.key(0))
     with pytest.raises(ValueError, match="without its replay buffer, so it cannot be resumed"):
         checkpoint.restore_state(str(export / "checkpoints"), template)
