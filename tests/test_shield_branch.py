@@ -89,6 +89,36 @@ def test_weight_average_tracks_the_online_params_and_changes_nothing_else(traine
     assert (np.asarray(metrics.ema_eval_success) == -1).all()  # no average kept
 
 
+def test_the_curriculum_can_be_promoted_on_the_weight_average(trained):
+    """``promote_on="ema"``: a level rises at an evaluation exactly when the average's score
+    passes the threshold. The average barely moves from the random init here (tau 1e-6), and at
+    a threshold of 0.1 it promotes where the online params would not, and the other way round.
+    Without an average the field is refused."""
+    _, online_metrics = trained
+    config = TINY.replace(ema_tau=1e-6, promote_on="ema", promote_threshold=0.1)
+    train = make_train(config)
+    state, m = jax.jit(train.make_chunk(TINY.total_iterations))(
+        jax.jit(train.init)(jax.random.key(0)), jnp.int32(TINY.total_iterations)
+    )
+    ran = np.asarray(m.eval_success) >= 0
+    assert ran.sum() == TINY.total_iterations // TINY.eval_every
+    average, online = np.asarray(m.ema_eval_success)[ran], np.asarray(m.eval_success)[ran]
+    levels, expected = np.asarray(m.level)[ran], []
+    level, top = TINY.start_level, TINY.top_level + 1
+    for score in average:
+        level += int(score > config.promote_threshold and level < top)
+        expected.append(level)
+    np.testing.assert_array_equal(levels, expected)
+    assert int(state.level) == expected[-1] > TINY.start_level
+    promoted, would = average > config.promote_threshold, online > config.promote_threshold
+    assert (promoted & ~would).any() and (would & ~promoted).any()  # the choice is seen
+    np.testing.assert_array_equal(np.asarray(online_metrics.ema_eval_success), -1)
+    with pytest.raises(ValueError, match="'promote_on' is 'ema' but 'ema_tau' is None"):
+        TINY.replace(promote_on="ema")
+    with pytest.raises(ValueError, match="'promote_on' must be one of"):
+        TINY.replace(ema_tau=0.1, promote_on="average")
+
+
 def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, monkeypatch):
     """A branch that sets ``ema_tau`` starts the average at the source's online params; its
     checkpoints' params item and final figures are the average's, the online ones beside."""

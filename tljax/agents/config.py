@@ -10,6 +10,7 @@ from tljax.agents.dqn import LOSSES
 from tljax.networks.shield import PATH_ENCODERS
 
 ABLATIONS = ("none", "gnn2", "lstm", "noher")
+PROMOTE_ON = ("online", "ema")  # whose in-loop score promotes the curriculum
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,9 +67,12 @@ class PretrainConfig:
     # Polyak step per update of a weight average of the online params (an EMA, horizon about
     # 1 / ema_tau updates) that is exported as the shield: the checkpoints' params item, the
     # final evaluation and evaluate-shield use it, and the in-loop evaluation scores it beside
-    # the online params (on the same episodes). Training itself (and the curriculum, promoted
-    # on the online params) is unchanged. None: no average, the online params are the shield.
+    # the online params (on the same episodes). Training itself is unchanged. None: no average,
+    # the online params are the shield.
     ema_tau: float | None = None
+    # Whose in-loop score promotes the curriculum: "online" (the params being trained) or
+    # "ema" (the average, which needs ema_tau; then the exported shield is what is promoted).
+    promote_on: str = "online"
     loss: str = "bce"  # one of dqn.LOSSES: "mse", "huber", "bce", "log" (see dqn.td_loss)
     huber_delta: float = 1.0
     double_dqn: bool = False  # True costs one more forward pass per update
@@ -190,6 +194,14 @@ class PretrainConfig:
         if self.ema_tau is not None and not 0.0 < self.ema_tau <= 1.0:
             raise ValueError(
                 f"config field 'ema_tau' must be in (0, 1] or None, got {self.ema_tau}"
+            )
+        if self.promote_on not in PROMOTE_ON:
+            raise ValueError(
+                f"config field 'promote_on' must be one of {PROMOTE_ON}, got {self.promote_on!r}"
+            )
+        if self.promote_on == "ema" and self.ema_tau is None:
+            raise ValueError(
+                "config field 'promote_on' is 'ema' but 'ema_tau' is None (no average)"
             )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")

@@ -701,7 +701,8 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
                 lambda: jnp.full((2,), -1.0, jnp.float32),
             )
         top = config.top_level + (1 if config.mixed_phase else 0)
-        promote = run_eval & (success_rate > config.promote_threshold) & (state.level < top)
+        promoted_on = ema_success if config.promote_on == "ema" else success_rate
+        promote = run_eval & (promoted_on > config.promote_threshold) & (state.level < top)
         level = (state.level + promote).astype(jnp.int32)
         state = state.replace(
             key=key_next,
