@@ -23,16 +23,16 @@ def test_committed_letter_shield_solves_unseen_level3_tasks():
 
 
 def test_committed_maze_shield_solves_unseen_level1_tasks():
-    # A weight average saved without a train state (experiments/weight_average.py). 64 episodes:
-    # it measured 0.98 at level 1 over 2000 (results.json), so under 0.85 means the network code
-    # no longer matches the committed parameters.
+    # A moving average of the weights saved without a train state (experiments/final_eval.py
+    # --params ema --save). 64 episodes: it measured 0.974 at level 1 over 2000 (results.json),
+    # so under 0.85 means the network code no longer matches the committed parameters.
     result = evaluate_checkpoint(str(MAZE), env=None, level=1, episodes=64, seed=11)
-    assert result["env"] == "Maze-11x11" and result["iteration"] == 862750
+    assert result["env"] == "Maze-11x11" and result["iteration"] == 389500
     assert result["mask_blocked_actions"] and result["success_rate"] >= 0.85
 
     # Scored together, shields act on their mean Q: two copies act as one.
     twice = evaluate_checkpoint([str(MAZE)] * 2, env=None, level=1, episodes=64, seed=11)
-    assert twice["checkpoint"] == [str(MAZE)] * 2 and twice["iteration"] == [862750] * 2
+    assert twice["checkpoint"] == [str(MAZE)] * 2 and twice["iteration"] == [389500] * 2
     assert twice["success_rate"] == result["success_rate"]
     with pytest.raises(ValueError, match="config field 'env' = 'Letter-7x7'"):
         evaluate_checkpoint([str(MAZE), str(PRETRAINED)], env=None, level=1, episodes=8, seed=0)
