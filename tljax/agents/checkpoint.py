@@ -153,6 +153,18 @@ def _restore(directory: str, step: int, args: ocp.args.Composite) -> Any:
             ) from error
 
 
+def _step_or_latest(directory: str, step: int | None) -> int:
+    """``step``, or with None the newest step in ``directory``.
+
+    Raises:
+        ValueError: ``step`` is None and ``directory`` holds no checkpoint.
+    """
+    step = latest_step(directory) if step is None else step
+    if step is None:
+        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    return step
+
+
 def restore_state(
     directory: str, template: Any, step: int | None = None, *, without_replay: bool = False
 ) -> Any:
@@ -169,9 +181,7 @@ def restore_state(
         ValueError: ``directory`` holds no checkpoint, or it is damaged, or it was saved without
             its replay and ``without_replay`` is False.
     """
-    step = latest_step(directory) if step is None else step
-    if step is None:
-        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    step = _step_or_latest(directory, step)
     if read_meta(directory, step).get("without_replay"):
         if not without_replay:
             raise ValueError(
@@ -196,9 +206,7 @@ def read_meta(directory: str, step: int | None = None) -> dict[str, Any]:
     Raises:
         ValueError: ``directory`` holds no checkpoint, or it is damaged.
     """
-    step = latest_step(directory) if step is None else step
-    if step is None:
-        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    step = _step_or_latest(directory, step)
     return dict(_restore(directory, step, ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"])
 
 
@@ -208,9 +216,7 @@ def restore_params(directory: str, step: int | None = None) -> tuple[Any, dict[s
     Raises:
         ValueError: ``directory`` holds no checkpoint, or it is damaged.
     """
-    step = latest_step(directory) if step is None else step
-    if step is None:
-        raise ValueError(f"checkpoint directory {directory!r} holds no checkpoint")
+    step = _step_or_latest(directory, step)
     restored = _restore(
         directory,
         step,

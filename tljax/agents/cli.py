@@ -9,7 +9,7 @@ under the saved run's policy (blocked actions masked where its config has ``mask
 the line says which). ``--checkpoint DIR DIR ...`` scores shields of one shape together, acting
 on the mean of their Q-values (an output ensemble). ``python -m tljax export-state --checkpoint
 RUN_DIR --out DIR`` writes the run's newest train state without its replay buffer (a Maze run's
-11 MB become about 1 MB), which ``pretrain --init-from DIR`` continues elsewhere.
+11 MB become 4-5 MB), which ``pretrain --init-from DIR`` continues elsewhere.
 """
 
 from __future__ import annotations
