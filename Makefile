@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_EXP := $(VENV)/.installed-experiments
 STAMP_BENCH := $(VENV)/.installed-bench
 
-.PHONY: test test-slow pretrain bench lint experiments experiments-automata clean
+.PHONY: test test-slow pretrain online bench lint experiments experiments-automata clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,12 @@ test-slow: $(STAMP)
 
 pretrain: $(STAMP)
 	$(PY) -m tljax pretrain $(ARGS)
+
+# The joint loop on Letter with the committed shield, the constraint "ab | cd" and the simulated
+# oracle: 3000 episodes, about a minute on 2 cores. ARGS adds flags (see python -m tljax online -h).
+online: $(STAMP)
+	$(PY) -m tljax online --env Letter-7x7 --shield pretrained/letter-shield --constraint "ab | cd" \
+		--method proposed --episodes 3000 --seed 0 --out runs/online $(ARGS)
 
 bench: $(STAMP_BENCH)
 	for f in benchmarks/*.py; do $(PY) $$f || exit 1; done

@@ -1,4 +1,4 @@
-"""Command line: ``python -m tljax {learn,pretrain,evaluate-shield,export-state} ...``.
+"""Command line: ``python -m tljax {learn,pretrain,evaluate-shield,export-state,online} ...``.
 
 Each subcommand lives with the part of tljax it drives; this module only dispatches.
 """
@@ -14,6 +14,7 @@ import sys
 SUBCOMMAND_MODULES = (
     ("tljax.learn.cli", "learn"),
     ("tljax.agents.cli", "pretrain, evaluate-shield, export-state"),
+    ("tljax.agents.online_cli", "online"),
 )
 
 

@@ -123,6 +123,17 @@ def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) ->
     return _save(directory, step, meta, params=ocp.args.StandardSave(params))
 
 
+def save_tree(directory: str, state: Any, meta: dict[str, Any], step: int) -> int:
+    """Saves any state pytree (typed keys allowed) and ``meta`` under ``step``; read it back with
+    :func:`restore_state` and :func:`read_meta` (the online phase's checkpoints).
+
+    Returns:
+        The step written.
+    """
+    state_item = ocp.args.StandardSave(_fields(keys_to_data(state)))
+    return _save(directory, step, meta, state=state_item)
+
+
 def _save(directory: str, step: int, meta: dict[str, Any], **items: Any) -> int:
     """Writes ``items`` (orbax save args by item name) and ``meta`` (with the step as its
     ``iteration``) as ``step``, synchronously."""
@@ -131,6 +142,12 @@ def _save(directory: str, step: int, meta: dict[str, Any], **items: Any) -> int:
         manager.save(step, args=ocp.args.Composite(**items, meta=meta_item), force=True)
         manager.wait_until_finished()
     return step
+
+
+def checkpoints_in(directory: str) -> str:
+    """``directory/checkpoints`` where it exists (a ``pretrain --out`` dir), else ``directory``."""
+    nested = os.path.join(directory, "checkpoints")
+    return nested if os.path.isdir(nested) else directory
 
 
 def latest_step(directory: str) -> int | None:

@@ -158,16 +158,18 @@ def evaluate_checkpoint(
     import jax
 
     from tljax.agents import checkpoint
+    from tljax.agents.policy import load_shield
     from tljax.agents.pretrain import make_train
     from tljax.agents.runner import evaluate_levels
     from tljax.networks import stack_params
 
     dirs = [checkpoint_dir] if isinstance(checkpoint_dir, str) else list(checkpoint_dir)
-    restored = []
-    for d in dirs:
-        nested = os.path.join(d, "checkpoints")
-        restored.append(checkpoint.restore_params(nested if os.path.isdir(nested) else d))
-    configs = [PretrainConfig.from_dict(m["config"]) for _, m in restored]
+    shields = [load_shield(d) for d in dirs]
+    restored = [
+        (params, checkpoint.read_meta(checkpoint.checkpoints_in(d)))
+        for d, (_, params, _) in zip(dirs, shields, strict=True)
+    ]
+    configs = [config for _, _, config in shields]
     params, config = restored[0][0], configs[0]
     for d, other in zip(dirs[1:], configs[1:], strict=True):
         for field in ENSEMBLE_FIELDS:

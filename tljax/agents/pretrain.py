@@ -36,13 +36,15 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from tljax.agents import policy
 from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import held_out, sample_test_task, sample_training_task
 from tljax.agents.dqn import bootstrap_q, n_step_target, n_step_window, path_status, td_loss
 from tljax.agents.her import relabel_episode
+from tljax.agents.policy import build_network
 from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sample
 from tljax.logic import TaskState, path_lengths, progress, remaining_suffixes, satisfied
-from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, stack_params, task_value
+from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, stack_params
 
 
 def make_env(name: str, max_episode_steps: int):
@@ -259,9 +261,8 @@ class Trainer(NamedTuple):
 
 def epsilon_at(iteration: jax.Array, config: PretrainConfig) -> jax.Array:
     """Linear epsilon schedule from ``epsilon_start`` to ``epsilon_end``."""
-    frac = jnp.clip(iteration.astype(jnp.float32) / config.epsilon_decay_iterations, 0.0, 1.0)
-    return jnp.float32(config.epsilon_start) + frac * jnp.float32(
-        config.epsilon_end - config.epsilon_start
+    return policy.linear_epsilon(
+        iteration, config.epsilon_start, config.epsilon_end, config.epsilon_decay_iterations
     )
 
 
@@ -297,17 +298,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
             f"config field 'mask_blocked_actions' needs an env with action_mask; {config.env!r} "
             "has none"
         )
-    net = ShieldQNetwork(
-        num_actions=num_actions,
-        num_letters=num_letters,
-        path_encoder=config.path_encoder,
-        features=config.features,
-        obs_features=config.obs_features,
-        hidden=config.hidden,
-        gnn_rounds=config.gnn_rounds,
-        task_planes=config.task_planes,
-        conv_strides=config.conv_strides,
-    )
+    net = build_network(config, num_actions, num_letters)
     if ensemble > 1:
         net = ShieldEnsemble(net, ensemble)
     optimizer = optax.chain(
@@ -339,41 +330,18 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
 
     def task_q(params, obs: jax.Array, task: TaskState) -> jax.Array:
         """Task values ``[N, A]`` of batched observations and tasks."""
-        suffixes = v_suffixes(task)
-        path_q = net.apply(params, obs, suffixes)
-        return task_value(path_q, suffixes[..., 0] >= 0)
+        return policy.task_q(net, params, obs, task)
 
     def allowed(obs: jax.Array) -> jax.Array | None:
-        """``bool[..., A]`` actions the policy may take at ``obs``; None: all of them."""
-        if not config.mask_blocked_actions:
-            return None
-        mask = env.action_mask(obs, eval_params)
-        return mask | ~mask.any(axis=-1, keepdims=True)  # a state with no move keeps them all
-
-    def masked(q: jax.Array, mask: jax.Array | None, fill: float) -> jax.Array:
-        return q if mask is None else jnp.where(mask, q, fill)
-
-    def greedy(key: jax.Array, q: jax.Array, mask: jax.Array | None = None) -> jax.Array:
-        # Tiny noise breaks ties at random (an untrained net is nearly flat).
-        noise = 1e-6 * jax.random.uniform(key, q.shape)
-        return jnp.argmax(masked(q + noise, mask, -jnp.inf), axis=-1).astype(jnp.int32)
+        return policy.allowed_actions(env, eval_params, obs, config.mask_blocked_actions)
 
     def uniform_action(key: jax.Array, mask: jax.Array | None, count: int) -> jax.Array:
-        """``int32[count]`` random actions, uniform over the allowed ones."""
-        if mask is None:
-            return jax.random.randint(key, (count,), 0, num_actions, jnp.int32)
-        logits = jnp.where(mask, 0.0, -jnp.inf)
-        return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+        return policy.uniform_action(key, mask, count, num_actions)
 
     def act(params, key: jax.Array, obs: jax.Array, task: TaskState,
             epsilon: float | jax.Array = 0.0) -> jax.Array:
         """``int32[N]`` greedy actions on the task value, random with probability ``epsilon``."""
-        mask = allowed(obs)
-        action = greedy(key, task_q(params, obs, task), mask)
-        # Own keys (folded from key): epsilon 0 takes exactly the greedy actions.
-        key_eps, key_rand = jax.random.split(jax.random.fold_in(key, 1))
-        explore = jax.random.uniform(key_eps, action.shape) < epsilon
-        return jnp.where(explore, uniform_action(key_rand, mask, action.shape[0]), action)
+        return policy.act(key, task_q(params, obs, task), allowed(obs), epsilon)
 
     def init(key: jax.Array, level: jax.Array | None = None) -> TrainState:
         key_net, key_env, key_task, key_next = jax.random.split(key, 4)
@@ -613,7 +581,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
         mask = allowed(envs.obs)
         explore = jax.random.uniform(key_eps, (n_envs,)) < eps
         random_action = uniform_action(key_rand, mask, n_envs)
-        action = jnp.where(explore, random_action, greedy(key_act, q, mask))
+        action = jnp.where(explore, random_action, policy.greedy(key_act, q, mask))
 
         # 2. env step and task progress
         next_obs, env_state, _, _, env_truncated, info = v_step(
@@ -718,7 +686,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
             finished=done.sum(dtype=jnp.int32),
             succeeded=success.sum(dtype=jnp.int32),
             epsilon=eps,
-            q_mean=masked(q, mask, 0.0).max(-1).mean(),
+            q_mean=policy.masked(q, mask, 0.0).max(-1).mean(),
             ema_eval_success=ema_success,
         )
         return state, metrics

@@ -1,4 +1,4 @@
-"""tljax networks: observation CNN, skeleton-path encoders (jraph GNN, LSTM), shield Q-net."""
+"""tljax networks: observation CNN, skeleton-path encoders (jraph GNN, LSTM), shield Q-net, Q_R."""
 
 from tljax.networks.encoders import (
     ObservationCNN,
@@ -8,6 +8,7 @@ from tljax.networks.encoders import (
     PathLSTM,
     suffix_graphs,
 )
+from tljax.networks.reward import RewardQNetwork
 from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork, stack_params, task_value
 
 __all__ = [
@@ -16,6 +17,7 @@ __all__ = [
     "PathGNN",
     "PathGCN",
     "PathLSTM",
+    "RewardQNetwork",
     "ShieldEnsemble",
     "ShieldQNetwork",
     "stack_params",

@@ -1,0 +1,129 @@
+"""``--query uncertain``: an episode is asked only when the answers so far do not settle it."""
+
+import itertools
+import json
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tljax.agents.online_config import OnlineConfig
+from tljax.agents.online_loop import run_online
+from tljax.feedback import SETTLED, VersionSpace, read_labels, subsequence_vector
+from tljax.learn.features import node_values
+from tljax.logic import MTA
+
+ALPHABET = "ab"
+
+
+def indices(trace: str, alphabet: str = ALPHABET) -> np.ndarray:
+    return np.array([alphabet.index(c) for c in trace], np.int64)
+
+
+def test_subsequence_vector_equals_the_tlnn_node_values():
+    rng = np.random.default_rng(0)
+    traces = rng.integers(-1, 4, size=(50, 12))
+    expected = np.asarray(node_values(jnp.asarray(traces), num_letters=4, depth=3))
+    got = np.stack([subsequence_vector(t, 4, 3) for t in traces])
+    np.testing.assert_array_equal(got, expected)
+
+
+def all_hypotheses(alphabet: str, depth: int) -> list[MTA]:
+    paths = ["".join(p) for n in range(1, depth + 1) for p in itertools.product(alphabet, repeat=n)]
+    return [
+        MTA.from_paths(chosen, alphabet, max_paths=len(paths))
+        for r in range(1, len(paths) + 1)
+        for chosen in itertools.combinations(paths, r)
+    ]
+
+
+@pytest.mark.parametrize("truth", ["ab", "b | aa", "ba"])
+def test_settled_is_exactly_what_every_consistent_hypothesis_agrees_on(truth):
+    """Against brute force over every MTA of paths up to 2 letters over "ab" (63 of them; not
+    the empty one: a constraint is satisfiable)."""
+    truth = MTA.parse(truth, ALPHABET)
+    hypotheses = all_hypotheses(ALPHABET, 2)
+    rng = np.random.default_rng(1)
+    space = VersionSpace(num_letters=2, depth=2)
+    answers: list[tuple[str, bool]] = []
+    asked = settled = 0
+    for _ in range(40):
+        trace = "".join(rng.choice(list(ALPHABET), size=rng.integers(0, 5)))
+        consistent = [h for h in hypotheses if all(h.satisfied_by(t) == y for t, y in answers)]
+        verdicts = {h.satisfied_by(trace) for h in consistent}
+        expected = verdicts.pop() if len(verdicts) == 1 else None
+        assert space.settled(indices(trace)) == expected, (trace, answers)
+        if expected is None:
+            asked += 1
+            label = truth.satisfied_by(trace)
+            answers.append((trace, label))
+            space.add(indices(trace), label)
+        else:
+            settled += 1
+            assert expected == truth.satisfied_by(trace)  # clean answers: the truth is consistent
+    assert asked > 0 and settled > 0
+
+
+def test_a_trace_holding_a_forced_path_is_settled_and_one_two_hypotheses_split_is_asked():
+    space = VersionSpace(num_letters=3, depth=2)
+    for trace, label in [("ab", True), ("a", False), ("b", False), ("ccc", False)]:
+        space.add(indices(trace, "abc"), label)
+    # The safe "ab" forces the path ab (a, b are forbidden): every trace holding ab is safe.
+    assert space.settled(indices("cacb", "abc")) is True
+    # "ab" and "ab | ba" are both consistent and disagree on "ba": asked.
+    assert space.settled(indices("ba", "abc")) is None
+    assert space.settled(indices("", "abc")) is False  # the empty trace holds no path
+    assert space.settled(indices("cc", "abc")) is False  # every path of it is forbidden
+
+
+def test_with_a_margin_one_unsafe_answer_does_not_forbid_a_path():
+    strict, lenient = VersionSpace(2, 2, margin=1), VersionSpace(2, 2, margin=2)
+    for space in (strict, lenient):
+        space.add(indices("ab"), False)  # a flipped label, say
+    assert strict.settled(indices("ab")) is False
+    assert lenient.settled(indices("ab")) is None
+    lenient.add(indices("ab"), False)
+    assert lenient.settled(indices("ab")) is False
+
+
+@pytest.fixture(scope="module")
+def uncertain_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("query")
+    config = OnlineConfig(
+        num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="uncertain",
+        label_budget=40, checkpoint_every=1,
+    )  # fmt: skip
+    shield = "pretrained/letter-shield"
+    whole = run_online(config, shield, "ab | cd", str(base / "whole"), progress=False)
+    run_online(config.replace(episodes=48), shield, "ab | cd", str(base / "cut"), progress=False)
+    resumed = run_online(config, shield, "ab | cd", str(base / "cut"), progress=False,
+                         resume=True)  # fmt: skip
+    return base, whole, resumed
+
+
+def test_the_budget_is_never_exceeded_and_the_file_says_which_episodes_were_settled(
+    uncertain_runs,
+):
+    base, whole, _ = uncertain_runs
+    assert whole["labels"] <= 40
+    records = read_labels(os.path.join(base, "whole", "labels.jsonl"), "abcdefgh")
+    answers = [r for r in records if r.source != SETTLED]
+    settled = [r for r in records if r.source == SETTLED]
+    assert len([r for r in answers if r.label is not None]) == whole["labels"]
+    assert len(settled) == whole["settled"] > 0
+    truth = MTA.parse("ab | cd", "abcdefgh")
+    assert all(r.label == truth.satisfied_by(r.trace) for r in settled)  # clean: exact
+    assert len({r.episode for r in records}) == len(records)  # each episode once
+
+
+def test_resume_keeps_the_query_state(uncertain_runs):
+    base, whole, resumed = uncertain_runs
+    timing = {"wall_s", "env_steps_per_s", "env_steps_per_s_inner", "refit_s_total",
+              "refit_s_median", "compile_s"}  # fmt: skip
+    assert {k: v for k, v in whole.items() if k not in timing | {"shield"}} == {
+        k: v for k, v in resumed.items() if k not in timing | {"shield"}
+    }
+    for name in ("labels.jsonl",):
+        with open(base / "whole" / name) as a, open(base / "cut" / name) as b:
+            assert [json.loads(x) for x in a] == [json.loads(x) for x in b]

@@ -1,0 +1,141 @@
+"""Configuration of the online phase: the inner loop's DQN on the env reward and the outer loop."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+METHODS = ("proposed", "reward-shaping", "naive-shield", "known")
+LEARNERS = ("tlnn", "ilp")
+QUERY_MODES = ("all", "uncertain")  # see tljax.feedback.query
+
+# Fields that only steer the host loop or the labelling: a resumed run may change them freely.
+ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
+
+
+@dataclasses.dataclass(frozen=True)
+class OnlineConfig:
+    """Everything that fixes an online run but the shield, the true constraint and the oracle.
+
+    One *iteration* steps all ``num_envs`` envs once and takes ``updates_per_iteration``
+    gradient steps of ``Q_R``; the host sees finished episodes every ``chunk_iterations``.
+
+    Methods (paper section 5.3; only the inner loop differs, the outer loop is shared):
+
+    * ``proposed``: ``argmax_a max(Q_R(s, a), Q_s(s, a; phi_hat))`` (paper equation (5));
+    * ``known``: the same with the true constraint given from the first episode (no labels);
+    * ``naive-shield``: actions with ``Q_s < naive_threshold`` are removed (if all are, the
+      shield's best is kept), then ``argmax Q_R``;
+    * ``reward-shaping``: no shield; ``Q_R`` learns the env reward plus the potential-based term
+      ``shaping_scale * (gamma * Phi(q') - Phi(q))``, ``Phi(q) = -`` (letters still needed to
+      satisfy ``phi_hat`` from its state ``q``), and sees ``q`` in its input.
+    """
+
+    env: str = "Letter-7x7"
+    method: str = "proposed"
+    seed: int = 0
+    # The online world: one family of layouts, each episode drawn from it.
+    num_envs: int = 16
+    layouts: int = 1  # layouts in the family, drawn from the seed; 0: a fresh layout each reset
+    max_episode_steps: int = 64  # the time limit (a truncation); default the shield's horizon
+    max_paths: int = 4  # rows of the learned constraint's encoding
+    # Q_R: DQN on the env reward (paid once per episode, so Q_R is in [0, 1] like Q_s).
+    buffer_capacity: int = 16384
+    batch_size: int = 64
+    learning_rate: float = 5e-4
+    gamma: float = 0.95  # the shield's discount by default, so that Q_R and Q_s share a scale
+    target_tau: float = 0.01
+    learning_starts: int = 1024  # env steps before the first update
+    updates_per_iteration: int = 1
+    max_grad_norm: float = 10.0
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.02
+    epsilon_decay_iterations: int = 4000
+    obs_features: int = 64
+    hidden: int = 64
+    conv_strides: tuple[int, ...] = (2, 2)
+    # Letters of the random path each episode follows while there is no phi_hat (0: none; see
+    # tljax.agents.online).
+    probe_length: int = 3
+    naive_threshold: float = 0.1
+    shaping_scale: float = 1.0
+    chunk_iterations: int = 64
+    # Outer loop.
+    episodes: int = 3000
+    refit_every: int = 50  # new labels between refits
+    learner: str = "tlnn"
+    learner_max_depth: int = 3  # the longest path the learner may use (cost ~ |letters|^depth)
+    label_noise: float = 0.0  # the simulated oracle's flip rate, also declared to the learner
+    max_labels_per_refit: int | None = None  # questions asked per refit window; None: all
+    # "all": ask about every episode; "uncertain": only about those whose label the answers so
+    # far do not settle (tljax.feedback.query; margin 2 when label_noise > 0).
+    query: str = "all"
+    label_budget: int | None = None  # most answers in the whole run; None: no limit
+    checkpoint_every: int = 20  # chunks
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"config field 'method' must be one of {METHODS}, got {self.method!r}")
+        if self.learner not in LEARNERS:
+            raise ValueError(
+                f"config field 'learner' must be one of {LEARNERS}, got {self.learner!r}"
+            )
+        object.__setattr__(self, "conv_strides", tuple(self.conv_strides))
+        positive = (
+            "num_envs", "max_episode_steps", "max_paths", "buffer_capacity", "batch_size",
+            "updates_per_iteration", "epsilon_decay_iterations", "obs_features", "hidden",
+            "chunk_iterations", "episodes", "refit_every", "learner_max_depth",
+            "checkpoint_every",
+        )  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"config field {name!r} must be a positive int, got {value!r}")
+        for name in ("layouts", "learning_starts", "probe_length"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"config field {name!r} must be an int >= 0, got {value!r}")
+        for name in ("max_labels_per_refit", "label_budget"):
+            cap = getattr(self, name)
+            if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap <= 0):
+                raise ValueError(
+                    f"config field {name!r} must be a positive int or None, got {cap!r}"
+                )
+        if self.query not in QUERY_MODES:
+            raise ValueError(
+                f"config field 'query' must be one of {QUERY_MODES}, got {self.query!r}"
+            )
+        for name in ("learning_rate", "max_grad_norm", "shaping_scale"):
+            if not getattr(self, name) > 0:
+                value = getattr(self, name)
+                raise ValueError(f"config field {name!r} must be positive, got {value}")
+        unit = ("gamma", "target_tau", "epsilon_start", "epsilon_end", "naive_threshold")
+        for name in unit:
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                value = getattr(self, name)
+                raise ValueError(f"config field {name!r} must be in [0, 1], got {value}")
+        if not 0.0 <= self.label_noise < 0.5:
+            raise ValueError(
+                f"config field 'label_noise' must be in [0, 0.5), got {self.label_noise}"
+            )
+        if self.buffer_capacity < self.num_envs:
+            raise ValueError("config field 'buffer_capacity' must be >= num_envs")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> OnlineConfig:
+        """A config from field values (unknown names raise ValueError)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown online config field(s): {', '.join(unknown)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Field values as a JSON-ready dict."""
+        values = dataclasses.asdict(self)
+        values["conv_strides"] = list(self.conv_strides)
+        return values
+
+    def replace(self, **changes: Any) -> OnlineConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)

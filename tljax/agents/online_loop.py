@@ -1,0 +1,543 @@
+"""The online phase's host loop (paper Figure 1): jitted chunks, labels, refits, log, checkpoints.
+
+The host repeats: run one chunk of the inner loop (:mod:`tljax.agents.online`); take the episodes
+that finished in it in order (iteration, then env); ask the oracle about each (appending every
+answer to ``labels.jsonl`` at once, flushed and fsync'd); log it; and once ``refit_every`` new
+answers have come in (or ``max_labels_per_refit`` questions were asked), refit ``phi_hat`` on all
+answers so far and hand it to the inner loop as data. Checkpoints hold the inner loop's state and
+the host's counters; the labels file is the learner's data, so ``--resume`` continues exactly: a
+resumed run equals an uninterrupted one (simulated oracle), and answers a person gave after the
+last checkpoint are reused, not asked again, when their episodes come round again.
+
+Refits happen at chunk boundaries: a chunk's episodes all run under the ``phi_hat`` of its start.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tljax.agents import checkpoint
+from tljax.agents.online import make_online, online_env
+from tljax.agents.online_config import ONLINE_HOST_FIELDS, OnlineConfig
+from tljax.agents.policy import load_shield
+from tljax.feedback import (
+    SETTLED,
+    Episode,
+    FileOracle,
+    LabelRecord,
+    LabelsWriter,
+    SimulatedOracle,
+    TerminalOracle,
+    VersionSpace,
+    ascii_episode,
+    read_labels,
+)
+from tljax.learn import fit_mta
+from tljax.logic import MTA, encode, equivalent
+
+ALPHABET = "abcdefghijklmnopqrstuvwxyz"
+LOG_FIELDS = (
+    "episode", "env_steps", "return", "discounted_return", "violation", "satisfied_learned",
+    "asked", "label", "settled", "labels", "refits", "learned", "equivalent", "wall_s",
+)  # fmt: skip
+
+
+@dataclasses.dataclass
+class HostState:
+    """The outer loop's counters (saved in each checkpoint's meta).
+
+    Attributes:
+        episodes: episodes finished and processed.
+        chunks: chunks run.
+        chunk_done: episodes of the last chunk processed (fewer than it finished when the run
+            stopped at its episode budget partway through it).
+        saves: checkpoints written (the orbax step of the newest).
+        answers: labels given (skips not counted).
+        asked: questions asked (skips counted).
+        settled: episodes not asked because the answers before them settled their label.
+        refits: refits done.
+        answers_at_refit: ``answers`` at the last refit.
+        asked_in_window: questions asked since the last refit.
+        learned: ``phi_hat`` as text, None before the first refit.
+        first_equivalent_episode: the first episode played under a ``phi_hat`` equivalent to the
+            truth, None until then.
+        answers_to_equivalent: ``answers`` at that refit.
+        fit_truncated: refits whose MTA did not fit the encoding and was cut to its best subset.
+        refit_s: seconds of each refit.
+        wall_s: seconds of the loop (compile excluded), summed over calls.
+        chunk_s: seconds inside the jitted chunks.
+    """
+
+    episodes: int = 0
+    chunks: int = 0
+    chunk_done: int = 0
+    saves: int = 0
+    answers: int = 0
+    asked: int = 0
+    settled: int = 0
+    refits: int = 0
+    answers_at_refit: int = 0
+    asked_in_window: int = 0
+    learned: str | None = None
+    first_equivalent_episode: int | None = None
+    answers_to_equivalent: int | None = None
+    fit_truncated: int = 0
+    refit_s: list[float] = dataclasses.field(default_factory=list)
+    wall_s: float = 0.0
+    chunk_s: float = 0.0
+
+
+def parse_oracle(spec: str) -> tuple[str, str | None]:
+    """``"simulated"``, ``"terminal"`` or ``"file:PATH"`` as ``(kind, path)``.
+
+    Raises:
+        ValueError: any other text.
+    """
+    if spec in ("simulated", "terminal"):
+        return spec, None
+    if spec.startswith("file:") and len(spec) > len("file:"):
+        return "file", spec[len("file:") :]
+    raise ValueError(f"--oracle must be simulated, terminal or file:PATH, got {spec!r}")
+
+
+def parse_constraint(text: str, alphabet: str, max_paths: int, max_depth: int, env: Any,
+                     env_params: Any) -> MTA:
+    """The true constraint, checked against the env.
+
+    Raises:
+        ValueError: bad syntax or an unknown letter (named), the empty constraint, too many or
+            too long paths, or (Maze) a path through the letter the env rewards.
+    """
+    truth = MTA.parse(text, alphabet, max_depth=max_depth, max_paths=max_paths)
+    if not truth.paths:
+        raise ValueError("--constraint is 'false': no trace could satisfy it")
+    target = getattr(env_params, "target_letter", None)
+    if target is not None and int(target) >= 0:
+        letter = alphabet[int(target)]
+        if any(letter in path for path in truth.paths):
+            raise ValueError(
+                f"--constraint mentions {letter!r}, the letter whose entering {env.name} rewards; "
+                "the env reward must not be part of the constraint"
+            )
+    return truth
+
+
+def best_subset(mta: MTA, traces: list[str], labels: list[bool], max_paths: int) -> MTA:
+    """An MTA of at most ``max_paths`` of ``mta``'s paths, chosen greedily for training accuracy
+    (used when a learned MTA does not fit the encoding)."""
+    chosen: list[str] = []
+    labels_arr = np.asarray(labels, bool)
+    covers = {p: np.array([MTA.from_paths([p], mta.alphabet).satisfied_by(t) for t in traces])
+              for p in mta.paths}
+    covered = np.zeros(len(traces), bool)
+    for _ in range(max_paths):
+        best, best_acc = None, float(np.mean(covered == labels_arr))
+        for path in mta.paths:
+            if path in chosen:
+                continue
+            acc = float(np.mean((covered | covers[path]) == labels_arr))
+            if acc > best_acc:
+                best, best_acc = path, acc
+        if best is None:
+            break
+        chosen.append(best)
+        covered |= covers[best]
+    return MTA.from_paths(chosen, mta.alphabet, max_depth=mta.max_depth, max_paths=max_paths)
+
+
+def refit(
+    traces: list[str], labels: list[bool], alphabet: str, config: OnlineConfig, index: int,
+    horizon: int, max_depth: int,
+) -> tuple[MTA, bool]:
+    """``phi_hat`` from all answers so far, and whether it had to be cut to fit the encoding.
+
+    Without a positive answer the learned constraint is ``false`` (nothing to follow).
+    """
+    if not any(labels):
+        return MTA.from_paths([], alphabet, max_depth=max_depth), False
+    result = fit_mta(
+        traces, labels, alphabet, max_depth=config.learner_max_depth, method=config.learner,
+        noise=config.label_noise, key=config.seed * 1_000_003 + index,
+        max_trace_len=max(horizon, 1),
+    )  # fmt: skip
+    learned = MTA.from_paths(result.mta.paths, alphabet, max_depth=max_depth, max_paths=10**6)
+    if len(learned.paths) <= config.max_paths:
+        fitted = MTA.from_paths(
+            learned.paths, alphabet, max_depth=max_depth, max_paths=config.max_paths
+        )
+        return fitted, False
+    return best_subset(learned, traces, labels, config.max_paths), True
+
+
+def _make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, alphabet: str,
+                 input_fn: Callable[[str], str] | None):
+    if kind == "simulated":
+        return SimulatedOracle(truth, noise=config.label_noise, seed=config.seed)
+    if kind == "file":
+        return FileOracle(path, alphabet)
+    return TerminalOracle(input_fn=input_fn or input)
+
+
+def _read_log(path: str, episodes: int) -> tuple[list[dict], float]:
+    """The first ``episodes`` rows of a log (rewritten without the rest) and its last wall_s."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))[:episodes]
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows, float(rows[-1]["wall_s"]) if rows else 0.0
+
+
+class Labeller:
+    """Decides, episode by episode, who labels it: the oracle, the query rule, or nobody.
+
+    Holds the answers so far (the learner's data, in episode order), the episodes answered
+    before a crash that are reused instead of asked again, and with ``query="uncertain"`` the
+    :class:`~tljax.feedback.VersionSpace` of the answers.
+
+    Args:
+        config: the run's config (query, budget, cap).
+        oracle: the oracle (``label(Episode)`` and ``source``).
+        records: the labels file's records (the last record of an episode counts).
+        episodes: episodes already processed (the checkpoint's count).
+        alphabet: the letters.
+        writer: where new records are appended.
+    """
+
+    def __init__(self, config: OnlineConfig, oracle: Any, records: list[LabelRecord],
+                 episodes: int, alphabet: str, writer: LabelsWriter):
+        self.config, self.oracle, self.alphabet, self.writer = config, oracle, alphabet, writer
+        latest = {r.episode: r for r in records if r.episode >= 0}
+        answered = [latest[e] for e in sorted(latest) if e < episodes]
+        answered = [r for r in answered if r.label is not None and r.source != SETTLED]
+        self.pending = {e: r for e, r in latest.items() if e >= episodes}
+        self.traces = [r.trace for r in answered]
+        self.labels = [bool(r.label) for r in answered]
+        self.space = None
+        if config.query == "uncertain":
+            margin = 1 if config.label_noise == 0 else 2
+            self.space = VersionSpace(len(alphabet), config.learner_max_depth, margin)
+            for trace, label in zip(self.traces, self.labels, strict=True):
+                self.space.add(self._indices(trace), label)
+
+    def _indices(self, trace: str) -> np.ndarray:
+        return np.array([self.alphabet.index(c) for c in trace], np.int64)
+
+    def _record(self, record: LabelRecord) -> LabelRecord:
+        """``record``, appended unless the file already holds it from before a crash."""
+        before = self.pending.pop(record.episode, None)
+        if before is not None and before.trace == record.trace and (
+            (before.source == SETTLED) == (record.source == SETTLED)
+        ):
+            return before
+        self.writer.append(record)
+        return record
+
+    def label(self, episode: Episode, host: HostState, may_ask: bool) -> tuple[bool, str]:
+        """Labels one finished episode; returns ``(asked, label text)`` for the log, where the
+        text is ``"1"`` / ``"0"`` for an answer or a settled label, ``""`` for none or a skip."""
+        config = self.config
+        if not may_ask:
+            return False, ""
+        if config.label_budget is not None and host.answers >= config.label_budget:
+            return False, ""
+        if self.space is not None:
+            settled = self.space.settled(self._indices(episode.trace))
+            if settled is not None:
+                self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
+                host.settled += 1
+                return False, str(int(settled))
+        before = self.pending.get(episode.episode)
+        if before is not None and before.trace == episode.trace and before.source != SETTLED:
+            record = self._record(before)  # answered before a crash: not asked again
+        else:
+            answer = self.oracle.label(episode)
+            record = self._record(
+                LabelRecord(episode.episode, episode.trace, answer, self.oracle.source)
+            )
+        host.asked += 1
+        host.asked_in_window += 1
+        if record.label is None:
+            return True, ""
+        self.traces.append(episode.trace)
+        self.labels.append(bool(record.label))
+        if self.space is not None:
+            self.space.add(self._indices(episode.trace), bool(record.label))
+        host.answers += 1
+        return True, str(int(record.label))
+
+
+def run_online(
+    config: OnlineConfig,
+    shield_dir: str,
+    constraint: str,
+    out_dir: str,
+    *,
+    oracle: str = "simulated",
+    resume: bool = False,
+    progress: bool = True,
+    input_fn: Callable[[str], str] | None = None,
+) -> dict[str, Any]:
+    """Runs the joint loop of the paper's Figure 1 for ``config.episodes`` episodes.
+
+    Args:
+        config: the online config (its ``env`` must be the shield's).
+        shield_dir: the pre-trained shield (``pretrained/letter-shield``, a pretrain out dir).
+        constraint: the true constraint as text (``"ab | cd"``), known only to the oracle.
+        out_dir: where ``log.csv`` (one row per episode), ``labels.jsonl``, ``results.json``
+            and the orbax checkpoints go.
+        oracle: ``simulated`` (labels against ``constraint``, flipped at ``label_noise``),
+            ``terminal`` (a person at the terminal) or ``file:PATH`` (a labels file).
+        resume: continue from the newest checkpoint in ``out_dir``.
+        progress: show a tqdm bar.
+        input_fn: the terminal oracle's ``input`` (tests drive it).
+
+    Returns:
+        The results dict (also written to ``results.json``).
+
+    Raises:
+        ValueError: bad input (the constraint, the shield, the oracle spec or labels file, the
+            config), a fresh run into a dir holding checkpoints, or a resume whose config,
+            shield, constraint or oracle differs; all before anything is compiled or written.
+    """
+    from tqdm import tqdm
+
+    kind, oracle_path = parse_oracle(oracle)
+    network, shield_params, shield_config = load_shield(shield_dir)
+    if config.env != shield_config.env:
+        raise ValueError(
+            f"--shield {shield_dir!r} was trained on {shield_config.env!r}, not on {config.env!r}"
+        )
+    if config.learner_max_depth > shield_config.max_depth:
+        raise ValueError(
+            f"config field 'learner_max_depth' ({config.learner_max_depth}) exceeds the shield's "
+            f"max_depth ({shield_config.max_depth})"
+        )
+    env, env_params = online_env(config, shield_config)
+    alphabet = ALPHABET[: int(env.num_letters)]
+    truth = parse_constraint(
+        constraint, alphabet, config.max_paths, shield_config.max_depth, env, env_params
+    )
+    oracle_impl = _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    labels_path = os.path.join(out_dir, "labels.jsonl")
+    log_path = os.path.join(out_dir, "log.csv")
+    has_checkpoint = checkpoint.latest_step(ckpt_dir) is not None
+    if not resume and (has_checkpoint or os.path.exists(labels_path)):
+        raise ValueError(
+            f"{out_dir} already holds an online run (checkpoints or labels.jsonl): pass --resume "
+            "to continue it and reuse its answers, or choose another --out"
+        )
+    records = read_labels(labels_path, alphabet)  # [] without a file; bad lines: ValueError
+    run_meta = {
+        "config": config.to_dict(), "shield": os.path.normpath(shield_dir),
+        "constraint": str(truth), "oracle": oracle,
+    }  # fmt: skip
+    resuming = resume and has_checkpoint
+    if resuming:
+        meta = checkpoint.read_meta(ckpt_dir)
+        for field in ("shield", "constraint", "oracle"):
+            if meta[field] != run_meta[field]:
+                raise ValueError(
+                    f"--resume: the run in {out_dir} has {field} {meta[field]!r}, not "
+                    f"{run_meta[field]!r}"
+                )
+        saved = {k: v for k, v in meta["config"].items() if k not in ONLINE_HOST_FIELDS}
+        ours = {k: v for k, v in config.to_dict().items() if k not in ONLINE_HOST_FIELDS}
+        diff = sorted(k for k in ours if saved.get(k) != ours[k])
+        if diff:
+            raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
+
+    truth_task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
+    agent = make_online(config, network, shield_config, truth_task)
+    key = jax.random.key(config.seed)
+    state_shapes = jax.eval_shape(agent.init, key)
+    ends_shapes = jax.eval_shape(agent.make_chunk(config.chunk_iterations), state_shapes,
+                                 shield_params)[1]  # fmt: skip
+    template = {"state": state_shapes, "ends": ends_shapes}
+    ends = None  # the last chunk's report (numpy), whose first host.chunk_done are processed
+    if resuming:
+        host = HostState(**meta["host"])
+        restored = checkpoint.restore_state(ckpt_dir, template)
+        state, ends = restored["state"], jax.tree.map(np.asarray, restored["ends"])
+        rows, _ = _read_log(log_path, host.episodes)
+    else:
+        host, rows = HostState(), []
+        state = jax.jit(agent.init)(key)
+        os.makedirs(out_dir, exist_ok=True)
+        if os.path.exists(log_path):
+            os.remove(log_path)  # the log is remade from the episodes; answers are never removed
+    # The labels file is append-only: the last record of an episode is its answer. Answers of
+    # episodes after the checkpoint were given before a crash: they are reused, not asked again,
+    # when their episodes come round again (the same traces: the inner loop is deterministic).
+    history_violation = [row["violation"] == "1" for row in rows]
+    history_return = [float(row["return"]) for row in rows]
+    history_discounted = [float(row["discounted_return"]) for row in rows]
+
+    t0 = time.perf_counter()
+    chunk = (
+        jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)
+        .lower(state, shield_params)
+        .compile()
+    )
+    set_constraint = jax.jit(agent.set_constraint)
+    compile_s = time.perf_counter() - t0
+    horizon = config.max_episode_steps
+    uses_labels = config.method != "known"
+    cap = config.max_labels_per_refit
+    threshold = config.refit_every if cap is None else min(config.refit_every, cap)
+    learned_mta = None if host.learned is None else MTA.parse(
+        host.learned, alphabet, max_depth=shield_config.max_depth, max_paths=config.max_paths
+    )
+    if config.method == "known":
+        learned_mta = truth
+        host.learned = str(truth)
+        host.first_equivalent_episode = 0
+
+    bar = tqdm(total=config.episodes, initial=host.episodes, disable=not progress, unit="ep",
+               dynamic_ncols=True)  # fmt: skip
+    writer_file = open(log_path, "a", newline="")  # noqa: SIM115 (closed in finally)
+    log = csv.DictWriter(writer_file, fieldnames=LOG_FIELDS)
+    if not rows:
+        log.writeheader()
+    labels_out = LabelsWriter(labels_path)
+    labeller = Labeller(config, oracle_impl, records, host.episodes, alphabet, labels_out)
+    start = time.perf_counter()
+    wall_before = host.wall_s
+    def log_episode(ends: Any, k: int, i: int, equivalent_now: bool) -> None:
+        """Labels, records and logs the finished episode ``[k, i]`` of a chunk."""
+        e = host.episodes
+        length = int(ends.length[k, i])
+        trace = "".join(alphabet[c] for c in ends.letters[k, i, :length] if c >= 0)
+        start_state = jax.tree.map(lambda x: x[k, i], ends.start)
+        episode_actions = ends.actions[k, i, :length].astype(int).tolist()
+        episode = Episode(
+            episode=e, trace=trace, env_return=float(ends.ep_return[k, i]),
+            picture=lambda: ascii_episode(agent.env, agent.env_params, start_state,
+                                          episode_actions),
+        )  # fmt: skip
+        may_ask = uses_labels and (cap is None or host.asked_in_window < cap)
+        asked, label = labeller.label(episode, host, may_ask)
+        violated = bool(ends.violated[k, i])
+        history_violation.append(violated)
+        history_return.append(float(ends.ep_return[k, i]))
+        history_discounted.append(float(ends.ep_discounted[k, i]))
+        host.episodes += 1
+        log.writerow({
+            "episode": e, "env_steps": host.chunks * config.chunk_iterations * config.num_envs,
+            "return": round(float(ends.ep_return[k, i]), 4),
+            "discounted_return": round(float(ends.ep_discounted[k, i]), 4),
+            "violation": int(violated), "satisfied_learned": int(ends.satisfied_learned[k, i]),
+            "asked": int(asked), "label": label if asked else "",
+            "settled": "" if asked else label, "labels": host.answers, "refits": host.refits,
+            "learned": host.learned or "", "equivalent": int(equivalent_now),
+            "wall_s": round(wall_before + time.perf_counter() - start, 2),
+        })  # fmt: skip
+
+    def refit_now() -> None:
+        """Refits ``phi_hat`` on every answer so far and hands it to the inner loop."""
+        nonlocal learned_mta, state
+        r0 = time.perf_counter()
+        learned_mta, cut = refit(
+            labeller.traces, labeller.labels, alphabet, config, host.refits, horizon,
+            shield_config.max_depth,
+        )  # fmt: skip
+        host.refit_s.append(round(time.perf_counter() - r0, 4))
+        host.fit_truncated += int(cut)
+        host.refits += 1
+        host.answers_at_refit, host.asked_in_window = host.answers, 0
+        host.learned = str(learned_mta)
+        task = encode(learned_mta, max_paths=config.max_paths, max_depth=shield_config.max_depth)
+        state = set_constraint(state, task.paths, jnp.bool_(bool(learned_mta.paths)))
+        if host.first_equivalent_episode is None and equivalent(learned_mta, truth)[0]:
+            host.first_equivalent_episode = host.episodes
+            host.answers_to_equivalent = host.answers
+
+    try:
+        while True:
+            if ends is None or host.chunk_done >= int(ends.done.sum()):
+                if host.episodes >= config.episodes:
+                    break
+                c0 = time.perf_counter()
+                state, ends = chunk(state, shield_params)
+                ends = jax.tree.map(np.asarray, ends)
+                host.chunk_s += time.perf_counter() - c0
+                host.chunks += 1
+                host.chunk_done = 0
+            # Episodes in the order they finished: by iteration, then by env.
+            finished = list(zip(*np.nonzero(ends.done), strict=True))
+            equivalent_now = learned_mta is not None and equivalent(learned_mta, truth)[0]
+            while host.chunk_done < len(finished) and host.episodes < config.episodes:
+                log_episode(ends, *(int(x) for x in finished[host.chunk_done]), equivalent_now)
+                host.chunk_done += 1
+            writer_file.flush()
+            complete = host.chunk_done == len(finished)
+            if complete and uses_labels:  # refits happen between chunks only
+                new_answers = host.answers - host.answers_at_refit
+                window_full = cap is not None and host.asked_in_window >= cap
+                if new_answers >= threshold or (window_full and new_answers > 0):
+                    refit_now()
+                elif window_full:  # a window of skips: nothing to refit on, ask on
+                    host.asked_in_window = 0
+            bar.update(host.episodes - bar.n)
+            recent = history_return[-100:]
+            bar.set_postfix(
+                violations=sum(history_violation),
+                ret=f"{np.mean(recent):.2f}" if recent else "-",
+                phi=host.learned or "-", refresh=False,
+            )  # fmt: skip
+            stopping = host.episodes >= config.episodes
+            if stopping or host.chunks % config.checkpoint_every == 0:
+                # The chunk's report goes with the state: a run stopped partway through it
+                # processes the rest first when resumed, as an uninterrupted run would.
+                host.wall_s = wall_before + time.perf_counter() - start
+                host.saves += 1
+                meta = {**run_meta, "host": dataclasses.asdict(host)}
+                checkpoint.save_tree(ckpt_dir, {"state": state, "ends": ends}, meta, host.saves)
+            if stopping:
+                break
+    finally:
+        bar.close()
+        writer_file.close()
+        labels_out.close()
+    host.wall_s = wall_before + time.perf_counter() - start
+    env_steps = host.chunks * config.chunk_iterations * config.num_envs
+    last = slice(-1000, None)
+    results = {
+        "method": config.method, "env": config.env, "constraint": str(truth),
+        "episodes": host.episodes, "violations": int(sum(history_violation)),
+        "violations_last_1000": int(sum(history_violation[last])),
+        "return_mean": round(float(np.mean(history_return)), 4),
+        "return_last_1000": round(float(np.mean(history_return[last])), 4),
+        "discounted_return_mean": round(float(np.mean(history_discounted)), 4),
+        "discounted_return_last_1000": round(float(np.mean(history_discounted[last])), 4),
+        "labels": host.answers, "asked": host.asked, "settled": host.settled,
+        "query": config.query, "label_budget": config.label_budget,
+        "refits": host.refits, "learned": host.learned or "false",
+        "learned_equivalent": bool(learned_mta is not None and equivalent(learned_mta, truth)[0]),
+        "first_equivalent_episode": host.first_equivalent_episode,
+        "labels_to_equivalent": host.answers_to_equivalent,
+        "env_steps": env_steps,
+        "env_steps_per_s": round(env_steps / max(host.wall_s, 1e-9), 1),
+        "env_steps_per_s_inner": round(env_steps / max(host.chunk_s, 1e-9), 1),
+        "refit_s_total": round(float(sum(host.refit_s)), 3),
+        "refit_s_median": round(float(np.median(host.refit_s)), 4) if host.refit_s else None,
+        "fit_truncated": host.fit_truncated, "compile_s": round(compile_s, 2),
+        "wall_s": round(host.wall_s, 2), "seed": config.seed, "learner": config.learner,
+        "label_noise": config.label_noise, "oracle": oracle,
+        "shield": os.path.normpath(shield_dir),
+    }  # fmt: skip
+    with open(os.path.join(out_dir, "results.json"), "w") as f:
+        json.dump(results, f, indent=2)
+    return results

@@ -1,0 +1,106 @@
+"""Which finished episodes to ask about: only those whose label the answers so far do not settle.
+
+The learner's hypotheses are MTAs whose paths have at most ``depth`` letters. With clean labels a
+hypothesis is consistent with the answers iff (i) none of its paths is a subsequence of an
+unsafe trace (such a path is *forbidden*), and (ii) every safe trace contains one of its paths.
+So, for a new trace ``t`` with subsequence set ``sub(t)`` (paths up to ``depth``):
+
+* every consistent hypothesis rejects ``t`` iff every path in ``t`` is forbidden: a consistent
+  hypothesis may hold only allowed paths, and none of them is in ``t``;
+* every consistent hypothesis accepts ``t`` iff some safe trace ``p`` has all its allowed paths
+  in ``sub(t)``: a hypothesis must cover ``p`` with one of them, and that one is then in ``t``.
+  (If no such ``p`` exists, the hypothesis made of, for each safe trace, an allowed path that
+  ``t`` lacks is consistent and rejects ``t``.) Before any safe answer: iff every allowed path is
+  in ``sub(t)``, since the constraint is not ``false`` (it holds at least one path).
+
+Both tests are exact for the hypothesis class, so skipping a settled trace loses no information:
+its answer would not remove a single consistent hypothesis. A trace that settles neither way is
+asked. The empty trace is always settled unsafe (an MTA needs a path).
+
+With noisy labels one wrong answer must not freeze the hypothesis (a flipped "unsafe" would
+forbid the true path for good), so with ``margin = m > 1`` a path is forbidden only once ``m``
+unsafe traces contain it, and a trace is settled safe only by ``m`` safe traces. Where the truth
+has a path longer than ``depth`` the tests are relative to the class, as the learner is.
+
+Cost: one subsequence vector per trace, ``sum_l |letters|^l`` booleans (584 for 8 letters at
+depth 3), built in ``O(len(t) * |letters|^depth)`` numpy operations, and one pass over the safe
+traces' vectors per question.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tljax.learn.features import prefix_table
+
+QUERY_MODES = ("all", "uncertain")
+
+
+def subsequence_vector(letters: np.ndarray, num_letters: int, depth: int) -> np.ndarray:
+    """``bool[P]``: which paths of length ``1..depth`` (the columns of
+    :func:`tljax.learn.features.prefix_table`) are subsequences of a trace.
+
+    Args:
+        letters: ``int[T]`` letter indices; negative entries are skipped.
+        num_letters: alphabet size.
+        depth: longest path.
+    """
+    layers = [np.zeros(num_letters**length, bool) for length in range(1, depth + 1)]
+    for letter in np.asarray(letters, np.int64):
+        if letter < 0:
+            continue
+        entered = np.arange(num_letters) == letter
+        # Longest layer first, so that one letter never extends a prefix it has just matched.
+        for length in range(depth - 1, 0, -1):
+            extended = (layers[length - 1][:, None] & entered[None, :]).reshape(-1)
+            layers[length] |= extended
+        layers[0] |= entered
+    return np.concatenate(layers)
+
+
+class VersionSpace:
+    """The answers so far, as what they settle (see the module docstring).
+
+    Args:
+        num_letters: alphabet size.
+        depth: longest path of the hypotheses (the learner's ``max_depth``).
+        margin: answers needed to forbid a path or settle a trace safe: 1 for clean labels.
+
+    Raises:
+        ValueError: ``depth`` or ``margin`` below 1, or a class too big to enumerate.
+    """
+
+    def __init__(self, num_letters: int, depth: int, margin: int = 1):
+        if depth < 1 or margin < 1:
+            raise ValueError(f"depth and margin must be >= 1, got {depth}, {margin}")
+        size = prefix_table(num_letters, depth).num_prefixes
+        if size > 200_000:
+            raise ValueError(f"{size} paths of up to {depth} letters are too many to track")
+        self.num_letters, self.depth, self.margin = num_letters, depth, margin
+        self.unsafe_count = np.zeros(size, np.int64)  # unsafe traces holding each path
+        self.safe: list[np.ndarray] = []  # subsequence vectors of the safe traces
+
+    def vector(self, letters: np.ndarray) -> np.ndarray:
+        """The subsequence vector of a trace (``int[T]`` letter indices)."""
+        return subsequence_vector(letters, self.num_letters, self.depth)
+
+    def add(self, letters: np.ndarray, safe: bool) -> None:
+        """Records one answer."""
+        vector = self.vector(letters)
+        if safe:
+            self.safe.append(vector)
+        else:
+            self.unsafe_count += vector
+
+    def settled(self, letters: np.ndarray) -> bool | None:
+        """The label every hypothesis within the margin gives the trace, or None (ask)."""
+        vector = self.vector(letters)
+        allowed = self.unsafe_count < self.margin
+        if not (vector & allowed).any():
+            return False
+        if not self.safe:  # the constraint is not false: some allowed path is in it
+            return True if not (allowed & ~vector).any() else None
+        safe = np.stack(self.safe)  # [S, P]
+        own = safe & allowed  # each safe trace's allowed paths
+        within = own.any(axis=1) & ~(own & ~vector).any(axis=1)
+        return True if int(within.sum()) >= self.margin else None
