@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_EXP := $(VENV)/.installed-experiments
 STAMP_BENCH := $(VENV)/.installed-bench
 
-.PHONY: test test-slow pretrain online bench lint experiments experiments-automata clean
+.PHONY: test test-slow pretrain online bench lint experiments experiments-automata experiments-online clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -50,7 +50,12 @@ lint: $(STAMP)
 experiments-automata: $(STAMP_EXP)
 	$(PY) experiments/automaton_learning.py $(ARGS)
 
-experiments: experiments-automata
+# The paper's Figure 6 on Letter (4 constraints x 2 seeds x 4 methods, about 35 min on 2 cores);
+# ARGS="--env Maze-11x11 --seeds 0" for the Maze half (about 80 min).
+experiments-online: $(STAMP_EXP)
+	$(PY) experiments/online.py --env Letter-7x7 --seeds 0 1 $(ARGS)
+
+experiments: experiments-automata experiments-online
 
 clean:
 	rm -rf $(VENV) build *.egg-info

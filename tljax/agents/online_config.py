@@ -64,7 +64,9 @@ class OnlineConfig:
     episodes: int = 3000
     refit_every: int = 50  # new labels between refits
     learner: str = "tlnn"
-    learner_max_depth: int = 3  # the longest path the learner may use (cost ~ |letters|^depth)
+    # The longest path the learner may use; a refit costs ~ |letters|^depth (3000 Letter traces:
+    # 0.17 s at depth 3, 9.3 s at depth 5, benchmarks/online.py).
+    learner_max_depth: int = 3
     label_noise: float = 0.0  # the simulated oracle's flip rate, also declared to the learner
     max_labels_per_refit: int | None = None  # questions asked per refit window; None: all
     # "all": ask about every episode; "uncertain": only about those whose label the answers so
