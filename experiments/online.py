@@ -143,15 +143,14 @@ def plot(curves, args, tag: str) -> None:
     for method, (cum, ret) in curves.items():
         x = np.arange(cum.shape[1])
         for ax, y in zip(axes, (cum, ret), strict=True):
-            (line,) = ax.plot(x, y.mean(0), label=method)
+            (line,) = ax.plot(x, y.mean(0), label=f"{method} ({len(y)} runs)")
             ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
     axes[0].set_ylabel("cumulative violations")
     axes[1].set_ylabel("discounted env return (mean of 100 episodes)")
     for ax in axes:
         ax.set_xlabel("episode")
     axes[0].legend()
-    runs = len(next(iter(curves.values()))[0])
-    fig.suptitle(f"{args.env}: mean and range over {runs} runs (constraints x seeds)")
+    fig.suptitle(f"{args.env}: mean and range over runs (constraints x seeds)")
     fig.tight_layout()
     fig.savefig(os.path.join(args.results, f"figure6_{args.env}{tag}.png"), dpi=110)
 
