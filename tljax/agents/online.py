@@ -178,13 +178,6 @@ class OnlineAgent(NamedTuple):
     set_constraint: Any
 
 
-def epsilon_at(iteration: jax.Array, config: OnlineConfig) -> jax.Array:
-    """Linear epsilon schedule from ``epsilon_start`` to ``epsilon_end``."""
-    return policy.linear_epsilon(
-        iteration, config.epsilon_start, config.epsilon_end, config.epsilon_decay_iterations
-    )
-
-
 def letters_to_go(task: TaskState) -> jax.Array:
     """``int32[]`` the fewest letters that satisfy ``task`` from its state: the distance to
     acceptance in the automaton of an MTA (each letter advances a path by at most one, and a
@@ -288,6 +281,7 @@ def online_env(config: OnlineConfig, shield_config: Any) -> tuple[Any, Any]:
 
 def make_online(
     config: OnlineConfig, shield_network: Any, shield_config: Any, truth: TaskState,
+    env: Any = None, env_params: Any = None,
 ) -> OnlineAgent:
     """Builds the inner loop's functions.
 
@@ -297,11 +291,14 @@ def make_online(
             are an argument of ``step`` / ``chunk``.
         shield_config: the shield's pre-training config (env, blocked-action masking).
         truth: the true constraint, ``paths int8[Pt, D]`` (pointers 0), for judging violations.
+        env, env_params: the online world; by default :func:`online_env` (pass them when the
+            caller has built them already: the layout pool is sampled once).
 
     Returns:
         An :class:`OnlineAgent`.
     """
-    env, env_params = online_env(config, shield_config)
+    if env is None:
+        env, env_params = online_env(config, shield_config)
     n, horizon, method = config.num_envs, config.max_episode_steps, config.method
     num_actions = int(env.num_actions)
     depth = int(truth.paths.shape[-1])
@@ -427,7 +424,10 @@ def make_online(
         if method != "reward-shaping":
             q_s = policy.task_q(shield_network, shield_params, envs.obs, envs.learned)
         q, choice_mask = choose_q(method, q_r, q_s, follow, mask, config.naive_threshold)
-        eps = epsilon_at(state.iteration, config)
+        eps = policy.linear_epsilon(
+            state.iteration, config.epsilon_start, config.epsilon_end,
+            config.epsilon_decay_iterations,
+        )  # fmt: skip
         explore = jax.random.uniform(key_eps, (n,)) < eps
         action = jnp.where(
             explore,

@@ -43,7 +43,7 @@ from tljax.feedback import (
     read_labels,
 )
 from tljax.learn import fit_mta
-from tljax.logic import MTA, encode, equivalent
+from tljax.logic import MTA, encode, equivalent, is_subsequence
 
 ALPHABET = "abcdefghijklmnopqrstuvwxyz"
 LOG_FIELDS = (
@@ -137,8 +137,7 @@ def best_subset(mta: MTA, traces: list[str], labels: list[bool], max_paths: int)
     (used when a learned MTA does not fit the encoding)."""
     chosen: list[str] = []
     labels_arr = np.asarray(labels, bool)
-    covers = {p: np.array([MTA.from_paths([p], mta.alphabet).satisfied_by(t) for t in traces])
-              for p in mta.paths}
+    covers = {p: np.array([is_subsequence(p, t) for t in traces]) for p in mta.paths}
     covered = np.zeros(len(traces), bool)
     for _ in range(max_paths):
         best, best_acc = None, float(np.mean(covered == labels_arr))
@@ -170,13 +169,12 @@ def refit(
         noise=config.label_noise, key=config.seed * 1_000_003 + index,
         max_trace_len=max(horizon, 1),
     )  # fmt: skip
-    learned = MTA.from_paths(result.mta.paths, alphabet, max_depth=max_depth, max_paths=10**6)
-    if len(learned.paths) <= config.max_paths:
+    if len(result.mta.paths) <= config.max_paths:
         fitted = MTA.from_paths(
-            learned.paths, alphabet, max_depth=max_depth, max_paths=config.max_paths
+            result.mta.paths, alphabet, max_depth=max_depth, max_paths=config.max_paths
         )
         return fitted, False
-    return best_subset(learned, traces, labels, config.max_paths), True
+    return best_subset(result.mta, traces, labels, config.max_paths), True
 
 
 def _make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, alphabet: str,
@@ -360,7 +358,7 @@ def run_online(
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
 
     truth_task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
-    agent = make_online(config, network, shield_config, truth_task)
+    agent = make_online(config, network, shield_config, truth_task, env, env_params)
     key = jax.random.key(config.seed)
     state_shapes = jax.eval_shape(agent.init, key)
     ends_shapes = jax.eval_shape(agent.make_chunk(config.chunk_iterations), state_shapes,

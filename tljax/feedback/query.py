@@ -78,7 +78,7 @@ class VersionSpace:
             raise ValueError(f"{size} paths of up to {depth} letters are too many to track")
         self.num_letters, self.depth, self.margin = num_letters, depth, margin
         self.unsafe_count = np.zeros(size, np.int64)  # unsafe traces holding each path
-        self.safe: list[np.ndarray] = []  # subsequence vectors of the safe traces
+        self.safe = np.zeros((0, size), bool)  # [S, P] subsequence vectors of the safe traces
 
     def vector(self, letters: np.ndarray) -> np.ndarray:
         """The subsequence vector of a trace (``int[T]`` letter indices)."""
@@ -88,7 +88,7 @@ class VersionSpace:
         """Records one answer."""
         vector = self.vector(letters)
         if safe:
-            self.safe.append(vector)
+            self.safe = np.concatenate([self.safe, vector[None]])
         else:
             self.unsafe_count += vector
 
@@ -98,9 +98,8 @@ class VersionSpace:
         allowed = self.unsafe_count < self.margin
         if not (vector & allowed).any():
             return False
-        if not self.safe:  # the constraint is not false: some allowed path is in it
+        if not len(self.safe):  # the constraint is not false: some allowed path is in it
             return True if not (allowed & ~vector).any() else None
-        safe = np.stack(self.safe)  # [S, P]
-        own = safe & allowed  # each safe trace's allowed paths
+        own = self.safe & allowed  # each safe trace's allowed paths
         within = own.any(axis=1) & ~(own & ~vector).any(axis=1)
         return True if int(within.sum()) >= self.margin else None
