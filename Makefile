@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_EXP := $(VENV)/.installed-experiments
 STAMP_BENCH := $(VENV)/.installed-bench
 
-.PHONY: test test-slow pretrain online bench lint experiments experiments-automata experiments-online clean
+.PHONY: test test-slow pretrain online bench lint browser-deps experiments experiments-automata experiments-online clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,14 @@ pretrain: $(STAMP)
 online: $(STAMP)
 	$(PY) -m tljax online --env Letter-7x7 --shield pretrained/letter-shield --constraint "ab | cd" \
 		--method proposed --episodes 3000 --seed 0 --out runs/online $(ARGS)
+
+# Headless Chromium, its driver and Graphviz (Debian packages; apt-get needs root) and selenium,
+# for the labelling page's real-browser test (tests/test_web.py skips it without them) and
+# experiments/labelling_page.py.
+browser-deps: $(STAMP)
+	command -v chromium >/dev/null && command -v chromedriver >/dev/null && command -v dot >/dev/null \
+		|| (apt-get update -qq && apt-get install -y -qq chromium chromium-driver graphviz)
+	$(PY) -m pip install -q -e ".[dev,browser]"
 
 bench: $(STAMP_BENCH)
 	for f in benchmarks/*.py; do $(PY) $$f || exit 1; done

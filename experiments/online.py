@@ -28,7 +28,7 @@ import re
 
 import numpy as np
 
-from tljax.agents.online_config import METHODS, OnlineConfig
+from tljax.agents.online_config import METHODS, QUERY_MODES, OnlineConfig
 from tljax.agents.online_loop import run_online
 
 SHIELDS = {"Letter-7x7": "pretrained/letter-shield", "Maze-11x11": "pretrained/maze-shield"}
@@ -194,7 +194,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--episodes", type=int, default=3000)
     parser.add_argument("--label-noise", type=float, default=0.0)
-    parser.add_argument("--query", default="all", choices=("all", "uncertain"))
+    parser.add_argument("--query", default="all", choices=QUERY_MODES)
     parser.add_argument("--refit-every", type=int, default=50)
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")

@@ -127,3 +127,62 @@ def test_resume_keeps_the_query_state(uncertain_runs):
     for name in ("labels.jsonl",):
         with open(base / "whole" / name) as a, open(base / "cut" / name) as b:
             assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
+
+
+# --- --query occam: the cheapest consistent MTA decides, with a cost margin -------------------
+
+
+def cheapest(hypotheses, answers):
+    """The least total path length of a hypothesis consistent with ``answers`` (inf if none)."""
+    costs = [cost for cost, h in hypotheses if all(h.satisfied_by(t) == y for t, y in answers)]
+    return min(costs, default=float("inf"))
+
+
+@pytest.mark.parametrize(("truth", "cost_margin"), [("ab", 1), ("ab", 2), ("b | aa", 2)])
+def test_occam_settles_exactly_when_the_opposite_label_costs_the_margin_more(truth, cost_margin):
+    """Against brute force over every MTA of paths up to 2 letters over "ab", by total length."""
+    truth = MTA.parse(truth, ALPHABET)
+    paths = ["".join(p) for n in (1, 2) for p in itertools.product(ALPHABET, repeat=n)]
+    hypotheses = [
+        (sum(map(len, chosen)), MTA.from_paths(chosen, ALPHABET, max_paths=len(paths)))
+        for r in range(1, len(paths) + 1)
+        for chosen in itertools.combinations(paths, r)
+    ]
+    rng = np.random.default_rng(2)
+    space = VersionSpace(num_letters=2, depth=2, cost_margin=cost_margin)
+    answers: list[tuple[str, bool]] = []
+    outcomes = set()
+    for _ in range(40):
+        trace = "".join(rng.choice(list(ALPHABET), size=rng.integers(0, 5)))
+        expected = None
+        if any(y for _, y in answers):
+            base = cheapest(hypotheses, answers)
+            for label in (True, False):
+                if cheapest(hypotheses, [*answers, (trace, not label)]) - base >= cost_margin:
+                    expected = label
+        assert space.occam_settled(indices(trace)) == expected, (trace, answers)
+        outcomes.add(expected)
+        if expected is None:
+            label = truth.satisfied_by(trace)
+            answers.append((trace, label))
+            space.add(indices(trace), label)
+    assert outcomes == {None, True, False}
+
+
+def test_occam_settles_what_the_exact_test_leaves_open():
+    def answered(cost_margin: float) -> VersionSpace:
+        space = VersionSpace(num_letters=4, depth=2, cost_margin=cost_margin)
+        for trace, label in [("ab", True), ("abd", True), ("a", False), ("b", False),
+                             ("c", False), ("d", False)]:  # fmt: skip
+            space.add(indices(trace, "abcd"), label)
+        return space
+
+    space = answered(2)
+    # "ab" is the cheapest consistent MTA (cost 2); "cd" may still be safe ("ab | cd" is
+    # consistent), so the exact test asks, but calling it safe costs the path cd: 2 letters.
+    assert space.settled(indices("cd", "abcd")) is None
+    assert space.occam_settled(indices("cd", "abcd")) is False
+    assert answered(3).occam_settled(indices("cd", "abcd")) is None
+    assert space.occam_settled(indices("cab", "abcd")) is True
+    # Before any safe answer the cheapest MTA is false: nothing is settled this way.
+    assert VersionSpace(4, 2).occam_settled(indices("cd", "abcd")) is None

@@ -28,6 +28,13 @@ def _count(minimum: int):
     return parse
 
 
+def _port(text: str) -> int:
+    value = _count(0)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"must be <= 65535, got {value}")
+    return value
+
+
 def register(subparsers) -> None:
     """Adds ``online`` to an argparse subparsers."""
     p = subparsers.add_parser(
@@ -44,7 +51,10 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=_count(0), default=0)
     p.add_argument("--out", default=None, help="output dir (default runs/online-<method>)")
     p.add_argument("--oracle", default="simulated",
-                   help="simulated (default), terminal (a person) or file:labels.jsonl")
+                   help="simulated (default), terminal (a person at the terminal), web (a person "
+                        "at a local labelling page) or file:labels.jsonl")
+    p.add_argument("--port", type=_port, default=8765,
+                   help="the labelling page's port on 127.0.0.1 (--oracle web; 0: any free one)")
     p.add_argument("--label-noise", type=float, default=0.0,
                    help="the simulated oracle's flip rate (declared to the learner too)")
     p.add_argument("--refit-every", type=_count(1), default=50, help="new labels per refit")
@@ -93,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
         results = run_online(
             config, shield, constraint, out, oracle=args.oracle, resume=args.resume,
-            progress=not args.no_progress,
+            progress=not args.no_progress, port=args.port,
         )  # fmt: skip
     except ValueError as error:
         print(f"online: {error}", file=sys.stderr)

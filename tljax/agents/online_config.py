@@ -7,7 +7,7 @@ from typing import Any
 
 METHODS = ("proposed", "reward-shaping", "naive-shield", "known")
 LEARNERS = ("tlnn", "ilp")
-QUERY_MODES = ("all", "uncertain")  # see tljax.feedback.query
+QUERY_MODES = ("all", "uncertain", "occam")  # see tljax.feedback.query
 
 # Fields that only steer the host loop or the labelling: a resumed run may change them freely.
 ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
@@ -70,7 +70,8 @@ class OnlineConfig:
     label_noise: float = 0.0  # the simulated oracle's flip rate, also declared to the learner
     max_labels_per_refit: int | None = None  # questions asked per refit window; None: all
     # "all": ask about every episode; "uncertain": only about those whose label the answers so
-    # far do not settle (tljax.feedback.query; margin 2 when label_noise > 0).
+    # far do not settle (tljax.feedback.query; margin 2 when label_noise > 0); "occam": also
+    # not about those the cheapest consistent MTA labels with a margin of 2 letters.
     query: str = "all"
     label_budget: int | None = None  # most answers in the whole run; None: no limit
     checkpoint_every: int = 20  # chunks

@@ -39,10 +39,13 @@ from tljax.feedback import (
     SimulatedOracle,
     TerminalOracle,
     VersionSpace,
+    WebOracle,
     ascii_episode,
+    episode_frames,
     read_labels,
 )
 from tljax.learn import fit_mta
+from tljax.learn.fit import mdl_error_cost
 from tljax.logic import MTA, encode, equivalent, is_subsequence
 
 ALPHABET = "abcdefghijklmnopqrstuvwxyz"
@@ -97,17 +100,45 @@ class HostState:
     chunk_s: float = 0.0
 
 
+PERSON_ORACLES = ("terminal", "web")  # a resumed run may change one for the other
+
+
 def parse_oracle(spec: str) -> tuple[str, str | None]:
-    """``"simulated"``, ``"terminal"`` or ``"file:PATH"`` as ``(kind, path)``.
+    """``"simulated"``, ``"terminal"``, ``"web"`` or ``"file:PATH"`` as ``(kind, path)``.
 
     Raises:
         ValueError: any other text.
     """
-    if spec in ("simulated", "terminal"):
+    if spec in ("simulated", *PERSON_ORACLES):
         return spec, None
     if spec.startswith("file:") and len(spec) > len("file:"):
         return "file", spec[len("file:") :]
-    raise ValueError(f"--oracle must be simulated, terminal or file:PATH, got {spec!r}")
+    raise ValueError(f"--oracle must be simulated, terminal, web or file:PATH, got {spec!r}")
+
+
+def run_progress(host: HostState, config: OnlineConfig, violations: list[bool],
+                 returns: list[float], threshold: int, alphabet: str, depth: int,
+                 finished: bool = False, max_points: int = 300) -> dict[str, Any]:
+    """The run's progress as the labelling page shows it (JSON-ready).
+
+    ``curves`` holds at most ``max_points`` episodes: the cumulative violations and the mean
+    return of the last 100 episodes at each.
+    """
+    count = len(violations)
+    picks = np.unique(np.linspace(0, count - 1, min(count, max_points)).astype(int))
+    cumulative = np.cumsum(np.asarray(violations, np.int64))
+    sums = np.concatenate([[0.0], np.cumsum(np.asarray(returns, np.float64))])
+    window = np.minimum(picks + 1, 100)
+    recent = (sums[picks + 1] - sums[picks + 1 - window]) / np.maximum(window, 1)
+    return {
+        "episodes": host.episodes, "total": config.episodes, "answers": host.answers,
+        "asked": host.asked, "settled": host.settled, "refits": host.refits,
+        "learned": host.learned, "alphabet": alphabet, "depth": depth,
+        "next_refit_in": max(threshold - (host.answers - host.answers_at_refit), 0),
+        "violations": int(cumulative[-1]) if count else 0, "finished": finished,
+        "curves": {"episode": picks.tolist(), "violations": cumulative[picks].tolist(),
+                   "return": np.round(recent, 4).tolist()},
+    }  # fmt: skip
 
 
 def parse_constraint(text: str, alphabet: str, max_paths: int, max_depth: int, env: Any,
@@ -178,11 +209,13 @@ def refit(
 
 
 def _make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, alphabet: str,
-                 input_fn: Callable[[str], str] | None):
+                 input_fn: Callable[[str], str] | None, port: int):
     if kind == "simulated":
         return SimulatedOracle(truth, noise=config.label_noise, seed=config.seed)
     if kind == "file":
         return FileOracle(path, alphabet)
+    if kind == "web":
+        return WebOracle(port=port)
     return TerminalOracle(input_fn=input_fn or input)
 
 
@@ -223,9 +256,12 @@ class Labeller:
         self.traces = [r.trace for r in answered]
         self.labels = [bool(r.label) for r in answered]
         self.space = None
-        if config.query == "uncertain":
-            margin = 1 if config.label_noise == 0 else 2
-            self.space = VersionSpace(len(alphabet), config.learner_max_depth, margin)
+        if config.query != "all":
+            noisy = config.label_noise > 0
+            self.space = VersionSpace(
+                len(alphabet), config.learner_max_depth, margin=2 if noisy else 1,
+                error_cost=mdl_error_cost(config.label_noise, len(alphabet)) if noisy else None,
+            )  # fmt: skip
             for trace, label in zip(self.traces, self.labels, strict=True):
                 self.space.add(self._indices(trace), label)
 
@@ -252,6 +288,8 @@ class Labeller:
             return False, ""
         if self.space is not None:
             settled = self.space.settled(self._indices(episode.trace))
+            if settled is None and config.query == "occam":
+                settled = self.space.occam_settled(self._indices(episode.trace))
             if settled is not None:
                 self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
                 host.settled += 1
@@ -264,6 +302,7 @@ class Labeller:
             record = self._record(
                 LabelRecord(episode.episode, episode.trace, answer, self.oracle.source)
             )
+            self.oracle.recorded(record)  # on disk: the web page may show the next episode
         host.asked += 1
         host.asked_in_window += 1
         if record.label is None:
@@ -286,6 +325,7 @@ def run_online(
     resume: bool = False,
     progress: bool = True,
     input_fn: Callable[[str], str] | None = None,
+    port: int = 8765,
 ) -> dict[str, Any]:
     """Runs the joint loop of the paper's Figure 1 for ``config.episodes`` episodes.
 
@@ -296,10 +336,12 @@ def run_online(
         out_dir: where ``log.csv`` (one row per episode), ``labels.jsonl``, ``results.json``
             and the orbax checkpoints go.
         oracle: ``simulated`` (labels against ``constraint``, flipped at ``label_noise``),
-            ``terminal`` (a person at the terminal) or ``file:PATH`` (a labels file).
+            ``terminal`` (a person at the terminal), ``web`` (a person at the labelling page,
+            :class:`~tljax.feedback.WebOracle`) or ``file:PATH`` (a labels file).
         resume: continue from the newest checkpoint in ``out_dir``.
         progress: show a tqdm bar.
         input_fn: the terminal oracle's ``input`` (tests drive it).
+        port: the web oracle's port on 127.0.0.1 (0: any free one).
 
     Returns:
         The results dict (also written to ``results.json``).
@@ -327,7 +369,8 @@ def run_online(
     truth = parse_constraint(
         constraint, alphabet, config.max_paths, shield_config.max_depth, env, env_params
     )
-    oracle_impl = _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
+    if kind == "file":
+        _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn, port)  # bad file: now
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     labels_path = os.path.join(out_dir, "labels.jsonl")
     log_path = os.path.join(out_dir, "log.csv")
@@ -346,7 +389,8 @@ def run_online(
     if resuming:
         meta = checkpoint.read_meta(ckpt_dir)
         for field in ("shield", "constraint", "oracle"):
-            if meta[field] != run_meta[field]:
+            same_person = field == "oracle" and {meta[field], oracle} <= set(PERSON_ORACLES)
+            if meta[field] != run_meta[field] and not same_person:
                 raise ValueError(
                     f"--resume: the run in {out_dir} has {field} {meta[field]!r}, not "
                     f"{run_meta[field]!r}"
@@ -383,18 +427,32 @@ def run_online(
     history_return = [float(row["return"]) for row in rows]
     history_discounted = [float(row["discounted_return"]) for row in rows]
 
-    t0 = time.perf_counter()
-    chunk = (
-        jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)
-        .lower(state, shield_params)
-        .compile()
-    )
-    set_constraint = jax.jit(agent.set_constraint)
-    compile_s = time.perf_counter() - t0
     horizon = config.max_episode_steps
     uses_labels = config.method != "known"
     cap = config.max_labels_per_refit
     threshold = config.refit_every if cap is None else min(config.refit_every, cap)
+    # The web page is served while the chunk compiles; every exit below closes it.
+    oracle_impl = _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn, port)
+
+    def observe(finished: bool = False) -> None:
+        if oracle_impl.observes:
+            oracle_impl.observe(run_progress(
+                host, config, history_violation, history_return, threshold, alphabet,
+                shield_config.max_depth, finished,
+            ))  # fmt: skip
+
+    t0 = time.perf_counter()
+    try:
+        chunk = (
+            jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)
+            .lower(state, shield_params)
+            .compile()
+        )
+    except BaseException:
+        oracle_impl.close()
+        raise
+    set_constraint = jax.jit(agent.set_constraint)
+    compile_s = time.perf_counter() - t0
     learned_mta = None if host.learned is None else MTA.parse(
         host.learned, alphabet, max_depth=shield_config.max_depth, max_paths=config.max_paths
     )
@@ -411,6 +469,7 @@ def run_online(
         log.writeheader()
     labels_out = LabelsWriter(labels_path)
     labeller = Labeller(config, oracle_impl, records, host.episodes, alphabet, labels_out)
+    observe()
     start = time.perf_counter()
     wall_before = host.wall_s
     def log_episode(ends: Any, k: int, i: int, equivalent_now: bool) -> None:
@@ -423,6 +482,8 @@ def run_online(
         episode = Episode(
             episode=e, trace=trace, env_return=float(ends.ep_return[k, i]),
             picture=lambda: ascii_episode(agent.env, agent.env_params, start_state,
+                                          episode_actions),
+            frames=lambda: episode_frames(agent.env, agent.env_params, start_state,
                                           episode_actions),
         )  # fmt: skip
         may_ask = uses_labels and (cap is None or host.asked_in_window < cap)
@@ -442,6 +503,8 @@ def run_online(
             "learned": host.learned or "", "equivalent": int(equivalent_now),
             "wall_s": round(wall_before + time.perf_counter() - start, 2),
         })  # fmt: skip
+        if asked:
+            observe()
 
     def refit_now() -> None:
         """Refits ``phi_hat`` on every answer so far and hands it to the inner loop."""
@@ -458,6 +521,7 @@ def run_online(
         host.learned = str(learned_mta)
         task = encode(learned_mta, max_paths=config.max_paths, max_depth=shield_config.max_depth)
         state = set_constraint(state, task.paths, jnp.bool_(bool(learned_mta.paths)))
+        observe()
         if host.first_equivalent_episode is None and equivalent(learned_mta, truth)[0]:
             host.first_equivalent_episode = host.episodes
             host.answers_to_equivalent = host.answers
@@ -488,6 +552,7 @@ def run_online(
                     refit_now()
                 elif window_full:  # a window of skips: nothing to refit on, ask on
                     host.asked_in_window = 0
+            observe()
             bar.update(host.episodes - bar.n)
             recent = history_return[-100:]
             bar.set_postfix(
@@ -507,6 +572,7 @@ def run_online(
                 break
     finally:
         bar.close()
+        oracle_impl.close()
         writer_file.close()
         labels_out.close()
     host.wall_s = wall_before + time.perf_counter() - start

@@ -10,6 +10,7 @@ An ``--out`` ending in ``.gif`` gets one animated GIF; anything else is a folder
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import sys
 
@@ -49,17 +50,29 @@ def episode_frames(env_name: str, steps: int, seed: int) -> tuple[list[np.ndarra
     return frames, texts
 
 
+def gif_bytes(frames: list[np.ndarray], frame_ms: int = 200) -> bytes:
+    """An animated, looping GIF of uint8[H, W, 3] ``frames``; needs Pillow."""
+    from PIL import Image
+
+    images = [Image.fromarray(np.asarray(frame)) for frame in frames]
+    buffer = io.BytesIO()
+    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:],
+                   duration=frame_ms, loop=0)  # fmt: skip
+    return buffer.getvalue()
+
+
 def write_frames(frames: list[np.ndarray], out: str, frame_ms: int = 200) -> list[str]:
     """Saves ``frames`` to ``out`` (a ``.gif`` file or a folder of PNGs); returns the paths."""
     from PIL import Image
 
-    images = [Image.fromarray(frame) for frame in frames]
     if out.lower().endswith(".gif"):
         parent = os.path.dirname(out)
         if parent:
             os.makedirs(parent, exist_ok=True)
-        images[0].save(out, save_all=True, append_images=images[1:], duration=frame_ms, loop=0)
+        with open(out, "wb") as file:
+            file.write(gif_bytes(frames, frame_ms))
         return [out]
+    images = [Image.fromarray(frame) for frame in frames]
     os.makedirs(out, exist_ok=True)
     paths = []
     for index, image in enumerate(images):

@@ -1,7 +1,8 @@
 """The outer loop's feedback: who labels each finished episode, and the labels file.
 
 An oracle (:class:`SimulatedOracle` from a true constraint, :class:`FileOracle` replaying a
-labels file, :class:`TerminalOracle` asking a person, shown :func:`ascii_episode`) labels each
+labels file, :class:`TerminalOracle` asking a person at the terminal, shown :func:`ascii_episode`,
+:class:`WebOracle` asking one at a local page, shown :func:`episode_frames`) labels each
 finished :class:`Episode` safe, unsafe or skipped; the online loop appends every answer to the
 crash-safe labels file with :class:`LabelsWriter` and reads it back with :func:`read_labels`.
 With ``--query uncertain`` it asks only about episodes whose label the answers so far do not
@@ -18,8 +19,9 @@ from tljax.feedback.labels import (
     truncate_labels,
 )
 from tljax.feedback.oracles import Episode, FileOracle, Oracle, SimulatedOracle, TerminalOracle
-from tljax.feedback.pictures import ascii_episode
+from tljax.feedback.pictures import ascii_episode, episode_frames
 from tljax.feedback.query import QUERY_MODES, VersionSpace, subsequence_vector
+from tljax.feedback.web import WebOracle
 
 __all__ = [
     "NO_EPISODE",
@@ -34,7 +36,9 @@ __all__ = [
     "SimulatedOracle",
     "TerminalOracle",
     "VersionSpace",
+    "WebOracle",
     "ascii_episode",
+    "episode_frames",
     "read_labels",
     "subsequence_vector",
     "truncate_labels",

@@ -6,11 +6,11 @@ import dataclasses
 import os
 import sys
 from collections.abc import Callable
-from typing import Protocol, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
-from tljax.feedback.labels import SETTLED, read_labels
+from tljax.feedback.labels import SETTLED, LabelRecord, read_labels
 from tljax.logic.mta import MTA
 
 PROMPT = "safe (s) / unsafe (u) / skip (k)? "
@@ -25,27 +25,43 @@ class Episode:
     Attributes:
         episode: 0-based id of the episode in the run.
         trace: the letters the agent entered, in order.
-        picture: builds an ASCII picture of the episode; only the terminal oracle calls it.
+        picture: builds an ASCII picture of the episode; the person oracles call it.
         env_return: the episode's undiscounted env return.
+        frames: builds the episode's RGB frames (uint8[H, W, 3] each, the start state first)
+            with the env's own renderer; only the web oracle calls it.
     """
 
     episode: int
     trace: str
     picture: Callable[[], str] | None = None
     env_return: float = 0.0
+    frames: Callable[[], list[np.ndarray]] | None = None
 
 
-class Oracle(Protocol):
-    """What the online loop asks: a label for each finished episode, and who gave it."""
+class Oracle:
+    """What the online loop asks: a label for each finished episode, and who gave it.
 
-    source: str
+    Subclasses define ``source`` and :meth:`label`; the hooks below do nothing by default.
+    """
+
+    source: str = ""
+    observes: bool = False  # whether the loop should call observe() with the run's progress
 
     def label(self, ep: Episode) -> bool | None:
         """True = safe, False = unsafe, None = no answer (the episode stays unlabelled)."""
-        ...
+        raise NotImplementedError
+
+    def recorded(self, record: LabelRecord) -> None:
+        """Called once the answer to the last :meth:`label` is on disk (flushed and fsync'd)."""
+
+    def observe(self, progress: dict[str, Any]) -> None:
+        """The run's progress (see ``online_loop.run_progress``), when ``observes`` is True."""
+
+    def close(self) -> None:
+        """Releases what the oracle holds (a server, a file); called once when the run stops."""
 
 
-class SimulatedOracle:
+class SimulatedOracle(Oracle):
     """Labels by a ground-truth constraint, each label flipped with probability ``noise``.
 
     The flip of an episode is drawn from ``np.random.default_rng([seed, episode])``, so the label
@@ -87,7 +103,7 @@ class SimulatedOracle:
         return safe != bool(flip)
 
 
-class FileOracle:
+class FileOracle(Oracle):
     """Replays the answers of a labels file.
 
     Lookup for an episode: the record with the same episode id and the same trace (its label,
@@ -123,7 +139,7 @@ class FileOracle:
         return self._by_trace.get(ep.trace)
 
 
-class TerminalOracle:
+class TerminalOracle(Oracle):
     """Asks a person at the terminal.
 
     Args:

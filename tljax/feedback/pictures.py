@@ -1,4 +1,5 @@
-"""ASCII pictures of a finished episode's path on its map, for a person to judge."""
+"""Pictures of a finished episode for a person to judge: its path drawn in ASCII on the map,
+and its frames from the env's own RGB renderer (as an animated GIF for the labelling page)."""
 
 from __future__ import annotations
 
@@ -28,18 +29,49 @@ def _step(env: Environment, state: Any, action: jax.Array, params: Any) -> tuple
     return state, info["letter"]
 
 
+def _replay_states(
+    env: Environment, env_params: Any, start_state: Any, actions: Sequence[int]
+) -> tuple[list[Any], list[int]]:
+    """The state after each action and the letter entered by each (-1 for none)."""
+    state, states, letters = start_state, [], []
+    for action in actions:
+        state, letter = _step(env, state, jnp.int32(action), env_params)
+        states.append(state)
+        letters.append(int(letter))
+    return states, letters
+
+
 def _replay(
     env: Environment, env_params: Any, start_state: Any, actions: Sequence[int]
 ) -> tuple[list[tuple[int, int]], list[int]]:
     """The agent's absolute ``(row, col)`` after each action and the letters entered (>= 0)."""
-    state, positions, letters = start_state, [], []
-    for action in actions:
-        state, letter = _step(env, state, jnp.int32(action), env_params)
-        row, col = (int(v) for v in np.asarray(state.position))
-        positions.append((row, col))
-        if int(letter) >= 0:
-            letters.append(int(letter))
-    return positions, letters
+    states, letters = _replay_states(env, env_params, start_state, actions)
+    positions = [tuple(int(v) for v in np.asarray(state.position)) for state in states]
+    return positions, [letter for letter in letters if letter >= 0]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _render_all(env: Environment, states: Any, params: Any) -> jax.Array:
+    return jax.vmap(env.render, in_axes=(0, None))(states, params)
+
+
+def episode_frames(
+    env: Environment, env_params: Any, start_state: Any, actions: Sequence[int]
+) -> list[np.ndarray]:
+    """The episode's frames from ``env.render``: the start state, then one per action.
+
+    Args:
+        env: a Letter or Maze env.
+        env_params: the env's params.
+        start_state: the episode's initial state, unbatched.
+        actions: the episode's actions, in order.
+
+    Returns:
+        ``len(actions) + 1`` uint8[H, W, 3] images.
+    """
+    states, _ = _replay_states(env, env_params, start_state, actions)
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), start_state, *states)
+    return list(np.asarray(_render_all(env, stacked, env_params)))
 
 
 def ascii_episode(

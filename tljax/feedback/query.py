@@ -22,6 +22,16 @@ forbid the true path for good), so with ``margin = m > 1`` a path is forbidden o
 unsafe traces contain it, and a trace is settled safe only by ``m`` safe traces. Where the truth
 has a path longer than ``depth`` the tests are relative to the class, as the learner is.
 
+``--query occam`` settles more, with the learner's own bias: after the exact tests above, a trace
+the answers leave open is settled when the cheapest MTA (total path length, the ILP learner's
+objective, :func:`tljax.learn.ilp.solve_occam_ilp`) consistent with the answers gives it a label,
+and every MTA consistent with the answers and the opposite label costs at least ``cost_margin``
+letters more, or none exists. One ILP per answer (the current optimum) and one per open trace
+(the opposite label). Unlike the exact tests this can settle a trace wrongly while the answers
+are few; such a trace is never asked and never trained on. With label noise both solves are the
+soft form (``error_cost`` per misclassified trace), so an opposite answer is "settled" when the
+cheapest account of it is a wrong label.
+
 Cost: one subsequence vector per trace, ``sum_l |letters|^l`` booleans (584 for 8 letters at
 depth 3), built in ``O(len(t) * |letters|^depth)`` numpy operations, and one pass over the safe
 traces' vectors per question.
@@ -32,8 +42,9 @@ from __future__ import annotations
 import numpy as np
 
 from tljax.learn.features import prefix_table
+from tljax.learn.ilp import solve_occam_ilp
 
-QUERY_MODES = ("all", "uncertain")
+QUERY_MODES = ("all", "uncertain", "occam")
 
 
 def subsequence_vector(letters: np.ndarray, num_letters: int, depth: int) -> np.ndarray:
@@ -65,20 +76,33 @@ class VersionSpace:
         num_letters: alphabet size.
         depth: longest path of the hypotheses (the learner's ``max_depth``).
         margin: answers needed to forbid a path or settle a trace safe: 1 for clean labels.
+        cost_margin: for :meth:`occam_settled`, how many letters more the opposite label must
+            cost.
+        error_cost: for :meth:`occam_settled`, the cost of a wrong label in letters; None for
+            clean labels (the hard form).
 
     Raises:
-        ValueError: ``depth`` or ``margin`` below 1, or a class too big to enumerate.
+        ValueError: ``depth`` or ``margin`` below 1, ``cost_margin`` not positive, or a class
+            too big to enumerate.
     """
 
-    def __init__(self, num_letters: int, depth: int, margin: int = 1):
+    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_margin: float = 2.0,
+                 error_cost: float | None = None):
         if depth < 1 or margin < 1:
             raise ValueError(f"depth and margin must be >= 1, got {depth}, {margin}")
-        size = prefix_table(num_letters, depth).num_prefixes
+        if cost_margin <= 0:
+            raise ValueError(f"cost_margin must be > 0, got {cost_margin}")
+        table = prefix_table(num_letters, depth)
+        size = table.num_prefixes
         if size > 200_000:
             raise ValueError(f"{size} paths of up to {depth} letters are too many to track")
         self.num_letters, self.depth, self.margin = num_letters, depth, margin
+        self.cost_margin, self.error_cost = cost_margin, error_cost
+        self.lengths = table.lengths
         self.unsafe_count = np.zeros(size, np.int64)  # unsafe traces holding each path
         self.safe = np.zeros((0, size), bool)  # [S, P] subsequence vectors of the safe traces
+        self.unsafe: list[np.ndarray] = []  # their vectors, for the soft (noisy) ILP
+        self._optimum: tuple[np.ndarray, float] | None = None  # (columns, cost), per answers
 
     def vector(self, letters: np.ndarray) -> np.ndarray:
         """The subsequence vector of a trace (``int[T]`` letter indices)."""
@@ -91,6 +115,8 @@ class VersionSpace:
             self.safe = np.concatenate([self.safe, vector[None]])
         else:
             self.unsafe_count += vector
+            self.unsafe.append(vector)
+        self._optimum = None
 
     def settled(self, letters: np.ndarray) -> bool | None:
         """The label every hypothesis within the margin gives the trace, or None (ask)."""
@@ -103,3 +129,34 @@ class VersionSpace:
         own = self.safe & allowed  # each safe trace's allowed paths
         within = own.any(axis=1) & ~(own & ~vector).any(axis=1)
         return True if int(within.sum()) >= self.margin else None
+
+    def _cost(self, extra: np.ndarray | None = None, extra_safe: bool = False
+              ) -> tuple[np.ndarray, float]:
+        """The cheapest MTA's columns and cost on the answers (plus one extra trace)."""
+        safe, unsafe = self.safe, self.unsafe
+        if extra is not None:
+            safe = np.concatenate([safe, extra[None]]) if extra_safe else safe
+            unsafe = unsafe if extra_safe else [*unsafe, extra]
+        negatives = np.stack(unsafe) if unsafe else np.zeros((0, safe.shape[1]), bool)
+        values = np.concatenate([safe, negatives])
+        labels = np.arange(len(values)) < len(safe)
+        soft = self.error_cost is not None
+        solution = solve_occam_ilp(values, labels, self.lengths, soft=soft,
+                                   error_cost=self.error_cost or 2.0)  # fmt: skip
+        return solution.columns, solution.objective  # inf when (hard form) infeasible
+
+    def occam_settled(self, letters: np.ndarray) -> bool | None:
+        """The cheapest consistent MTA's label for the trace, if the opposite label costs at
+        least ``cost_margin`` letters more (or is infeasible); else None (ask). None before any
+        safe answer (the cheapest MTA would be ``false``)."""
+        if not len(self.safe):
+            return None
+        if self._optimum is None:
+            self._optimum = self._cost()
+        columns, cost = self._optimum
+        if not np.isfinite(cost):
+            return None
+        vector = self.vector(letters)
+        label = bool(vector[columns].any())
+        _, opposite = self._cost(vector, extra_safe=not label)
+        return label if opposite - cost >= self.cost_margin - 1e-9 else None
