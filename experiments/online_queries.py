@@ -1,7 +1,8 @@
-"""Ask the person less: ``--query all`` against ``--query uncertain`` on the same runs (issue 35).
+"""Ask the person less: ``--query all`` against ``uncertain`` and ``occam`` on the same runs.
 
-Reads the runs that ``experiments/online.py`` made under ``--work`` for two tags (by default
-``query-all`` and ``query-uncertain``, each with and without label noise if present) and writes
+Reads the runs that ``experiments/online.py`` made under ``--work`` for its tags (by default
+``query-all``, ``query-uncertain`` and ``query-occam``, each with and without label noise, those
+present) and writes
 under ``--results``:
 
 * ``queries.csv``: per run, the answers given, the answers when ``phi_hat`` first became
@@ -15,6 +16,8 @@ Make the runs first, e.g.::
     python experiments/online.py --methods proposed --refit-every 10 --tag query-all
     python experiments/online.py --methods proposed --refit-every 10 --query uncertain \\
         --tag query-uncertain
+    python experiments/online.py --methods proposed --refit-every 10 --query occam \\
+        --tag query-occam
     python experiments/online_queries.py
 """
 
@@ -51,8 +54,8 @@ def main(argv=None) -> int:
     parser.add_argument("--env", default="Letter-7x7")
     parser.add_argument("--work", default="runs/online-experiment")
     parser.add_argument("--tags", nargs="+",
-                        default=["query-all", "query-uncertain", "query-all-noisy",
-                                 "query-uncertain-noisy"])  # fmt: skip
+                        default=[f"query-{mode}{noise}" for noise in ("", "-noisy")
+                                 for mode in ("all", "uncertain", "occam")])  # fmt: skip
     parser.add_argument("--results", default="experiments/results/online")
     args = parser.parse_args(argv)
     groups = {tag: load(args.work, tag, args.env) for tag in args.tags}
@@ -67,7 +70,7 @@ def main(argv=None) -> int:
         for runs in groups.values():
             writer.writerows(runs)
 
-    lines = ["# Asking less: --query all vs uncertain (proposed, simulated oracle)", "",
+    lines = ["# Asking less: --query all vs uncertain vs occam (proposed, simulated oracle)", "",
              "| runs | count | answers (mean) | answers to equivalence (mean over runs that got "
              "there) | equivalent at the end | violations (mean) |",
              "|---|---|---|---|---|---|"]  # fmt: skip
@@ -86,12 +89,28 @@ def main(argv=None) -> int:
             f"({len(reached)} runs) | {st['equivalent']:.2f} | {st['violations']:.1f} |"
         )
     for suffix in ("", "-noisy"):
-        a, u = stats.get(f"query-all{suffix}"), stats.get(f"query-uncertain{suffix}")
-        if a and u:
-            lines += ["", f"Ratios all / uncertain{suffix or ' (clean)'}: answers "
-                      f"{a['answers'] / u['answers']:.1f}x, answers to equivalence "
-                      f"{a['to_equivalent'] / u['to_equivalent']:.2f}x; violations "
-                      f"uncertain / all {u['violations'] / max(a['violations'], 1e-9):.2f}"]
+        for mode in ("uncertain", "occam"):
+            a, u = stats.get(f"query-all{suffix}"), stats.get(f"query-{mode}{suffix}")
+            if a and u:
+                lines += ["", f"Ratios all / {mode}{suffix or ' (clean)'}: answers "
+                          f"{a['answers'] / u['answers']:.1f}x, answers to equivalence "
+                          f"{a['to_equivalent'] / u['to_equivalent']:.2f}x; violations "
+                          f"{mode} / all {u['violations'] / max(a['violations'], 1e-9):.2f}"]
+    lines += ["", "Per run: answers when phi_hat first became equivalent (- never), final "
+              "phi_hat", "", "| constraint | seed | " + " | ".join(groups) + " |",
+              "|---|---|" + "---|" * len(groups)]  # fmt: skip
+    keys = sorted({(r["constraint"], r["seed"]) for runs in groups.values() for r in runs})
+    for constraint, seed in keys:
+        cells = []
+        for runs in groups.values():
+            run = next((r for r in runs if (r["constraint"], r["seed"]) == (constraint, seed)),
+                       None)  # fmt: skip
+            if run is None:
+                cells.append("")
+                continue
+            reached = run["labels_to_equivalent"]
+            cells.append(f"{'-' if reached is None else reached} (`{run['learned']}`)")
+        lines.append(f"| `{constraint}` | {seed} | " + " | ".join(cells) + " |")
     with open(os.path.join(args.results, "summary_queries.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))

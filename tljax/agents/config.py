@@ -293,12 +293,12 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
         # (one seed each), 5% fewer env steps/s at conv_strides (2, 2) and 18% fewer at (1, 2)
         # (its extra target pass runs the bigger CNN); plain 4- or 8-step returns were worse.
         # conv_strides (1, 2): level 1 passed at 0.58-0.75M env steps (3 seeds) vs 2.51M with
-        # (2, 2) (one seed), at 2.5x the cost per env step; see README "Maze".
+        # (2, 2) (one seed), at 2.5x the cost per env step; see docs/maze-notebook.md.
         # mask_blocked_actions: level 1 passed at 0.34M env steps (seed 1) vs 0.69M without, and
-        # greedy failures were mostly standing still against a wall; see README "Maze".
+        # greedy failures were mostly standing still against a wall; see docs/maze-notebook.md.
         # mixed_learning_rate: seed 1 entered the mixed phase at 251k iterations (8.0M env steps,
         # 147 min) and then plateaued at 5e-4; at 302.5k iterations (9.68M) 5e-5 and 1e-4 gave
-        # 0.81 and 0.79 at level 5 against 0.69 (levels 1-3 over 0.9); see README "Maze".
+        # 0.81 and 0.79 at level 5 against 0.69 (levels 1-3 over 0.9); see docs/maze-notebook.md.
         return PretrainConfig(
             env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
             n_step=4, conv_strides=(1, 2), mask_blocked_actions=True, mixed_learning_rate=5e-5,

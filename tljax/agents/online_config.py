@@ -62,7 +62,7 @@ class OnlineConfig:
     chunk_iterations: int = 64
     # Outer loop.
     episodes: int = 3000
-    refit_every: int = 50  # new labels between refits
+    refit_every: int = 50  # episodes answered (or settled: --query uncertain, occam) per refit
     learner: str = "tlnn"
     # The longest path the learner may use; a refit costs ~ |letters|^depth (3000 Letter traces:
     # 0.17 s at depth 3, 9.3 s at depth 5, benchmarks/online.py).

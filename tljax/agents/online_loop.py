@@ -45,7 +45,6 @@ from tljax.feedback import (
     read_labels,
 )
 from tljax.learn import fit_mta
-from tljax.learn.fit import mdl_error_cost
 from tljax.logic import MTA, encode, equivalent, is_subsequence
 
 ALPHABET = "abcdefghijklmnopqrstuvwxyz"
@@ -70,6 +69,7 @@ class HostState:
         settled: episodes not asked because the answers before them settled their label.
         refits: refits done.
         answers_at_refit: ``answers`` at the last refit.
+        settled_at_refit: ``settled`` at the last refit.
         asked_in_window: questions asked since the last refit.
         learned: ``phi_hat`` as text, None before the first refit.
         first_equivalent_episode: the first episode played under a ``phi_hat`` equivalent to the
@@ -90,6 +90,7 @@ class HostState:
     settled: int = 0
     refits: int = 0
     answers_at_refit: int = 0
+    settled_at_refit: int = 0
     asked_in_window: int = 0
     learned: str | None = None
     first_equivalent_episode: int | None = None
@@ -116,6 +117,14 @@ def parse_oracle(spec: str) -> tuple[str, str | None]:
     raise ValueError(f"--oracle must be simulated, terminal, web or file:PATH, got {spec!r}")
 
 
+def decided_since_refit(host: HostState) -> int:
+    """Episodes answered or settled since the last refit: a refit is due after ``refit_every``
+    of them (and needs a new answer). With ``--query all`` nothing is settled, so this counts
+    answers; with the selective modes, settled episodes count too, so that refits stay as
+    frequent in episodes while answers grow rare."""
+    return host.answers - host.answers_at_refit + host.settled - host.settled_at_refit
+
+
 def run_progress(host: HostState, config: OnlineConfig, violations: list[bool],
                  returns: list[float], threshold: int, alphabet: str, depth: int,
                  finished: bool = False, max_points: int = 300) -> dict[str, Any]:
@@ -134,7 +143,7 @@ def run_progress(host: HostState, config: OnlineConfig, violations: list[bool],
         "episodes": host.episodes, "total": config.episodes, "answers": host.answers,
         "asked": host.asked, "settled": host.settled, "refits": host.refits,
         "learned": host.learned, "alphabet": alphabet, "depth": depth,
-        "next_refit_in": max(threshold - (host.answers - host.answers_at_refit), 0),
+        "next_refit_in": max(threshold - decided_since_refit(host), 0),
         "violations": int(cumulative[-1]) if count else 0, "finished": finished,
         "curves": {"episode": picks.tolist(), "violations": cumulative[picks].tolist(),
                    "return": np.round(recent, 4).tolist()},
@@ -258,10 +267,8 @@ class Labeller:
         self.space = None
         if config.query != "all":
             noisy = config.label_noise > 0
-            self.space = VersionSpace(
-                len(alphabet), config.learner_max_depth, margin=2 if noisy else 1,
-                error_cost=mdl_error_cost(config.label_noise, len(alphabet)) if noisy else None,
-            )  # fmt: skip
+            self.space = VersionSpace(len(alphabet), config.learner_max_depth,
+                                      margin=2 if noisy else 1)  # fmt: skip
             for trace, label in zip(self.traces, self.labels, strict=True):
                 self.space.add(self._indices(trace), label)
 
@@ -518,6 +525,7 @@ def run_online(
         host.fit_truncated += int(cut)
         host.refits += 1
         host.answers_at_refit, host.asked_in_window = host.answers, 0
+        host.settled_at_refit = host.settled
         host.learned = str(learned_mta)
         task = encode(learned_mta, max_paths=config.max_paths, max_depth=shield_config.max_depth)
         state = set_constraint(state, task.paths, jnp.bool_(bool(learned_mta.paths)))
@@ -548,7 +556,8 @@ def run_online(
             if complete and uses_labels:  # refits happen between chunks only
                 new_answers = host.answers - host.answers_at_refit
                 window_full = cap is not None and host.asked_in_window >= cap
-                if new_answers >= threshold or (window_full and new_answers > 0):
+                due = decided_since_refit(host) >= threshold or window_full
+                if new_answers > 0 and due:
                     refit_now()
                 elif window_full:  # a window of skips: nothing to refit on, ask on
                     host.asked_in_window = 0

@@ -27,10 +27,9 @@ the answers leave open is settled when the cheapest MTA (total path length, the 
 objective, :func:`tljax.learn.ilp.solve_occam_ilp`) consistent with the answers gives it a label,
 and every MTA consistent with the answers and the opposite label costs at least ``cost_margin``
 letters more, or none exists. One ILP per answer (the current optimum) and one per open trace
-(the opposite label). Unlike the exact tests this can settle a trace wrongly while the answers
-are few; such a trace is never asked and never trained on. With label noise both solves are the
-soft form (``error_cost`` per misclassified trace), so an opposite answer is "settled" when the
-cheapest account of it is a wrong label.
+(the opposite label), both the hard set cover: with ``margin = m`` a path is forbidden once ``m``
+unsafe answers hold it, as above. Unlike the exact tests this can settle a trace wrongly while
+the answers are few; such a trace is never asked and never trained on.
 
 Cost: one subsequence vector per trace, ``sum_l |letters|^l`` booleans (584 for 8 letters at
 depth 3), built in ``O(len(t) * |letters|^depth)`` numpy operations, and one pass over the safe
@@ -78,16 +77,13 @@ class VersionSpace:
         margin: answers needed to forbid a path or settle a trace safe: 1 for clean labels.
         cost_margin: for :meth:`occam_settled`, how many letters more the opposite label must
             cost.
-        error_cost: for :meth:`occam_settled`, the cost of a wrong label in letters; None for
-            clean labels (the hard form).
 
     Raises:
         ValueError: ``depth`` or ``margin`` below 1, ``cost_margin`` not positive, or a class
             too big to enumerate.
     """
 
-    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_margin: float = 2.0,
-                 error_cost: float | None = None):
+    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_margin: float = 2.0):
         if depth < 1 or margin < 1:
             raise ValueError(f"depth and margin must be >= 1, got {depth}, {margin}")
         if cost_margin <= 0:
@@ -97,11 +93,10 @@ class VersionSpace:
         if size > 200_000:
             raise ValueError(f"{size} paths of up to {depth} letters are too many to track")
         self.num_letters, self.depth, self.margin = num_letters, depth, margin
-        self.cost_margin, self.error_cost = cost_margin, error_cost
+        self.cost_margin = cost_margin
         self.lengths = table.lengths
         self.unsafe_count = np.zeros(size, np.int64)  # unsafe traces holding each path
         self.safe = np.zeros((0, size), bool)  # [S, P] subsequence vectors of the safe traces
-        self.unsafe: list[np.ndarray] = []  # their vectors, for the soft (noisy) ILP
         self._optimum: tuple[np.ndarray, float] | None = None  # (columns, cost), per answers
 
     def vector(self, letters: np.ndarray) -> np.ndarray:
@@ -115,7 +110,6 @@ class VersionSpace:
             self.safe = np.concatenate([self.safe, vector[None]])
         else:
             self.unsafe_count += vector
-            self.unsafe.append(vector)
         self._optimum = None
 
     def settled(self, letters: np.ndarray) -> bool | None:
@@ -130,20 +124,21 @@ class VersionSpace:
         within = own.any(axis=1) & ~(own & ~vector).any(axis=1)
         return True if int(within.sum()) >= self.margin else None
 
-    def _cost(self, extra: np.ndarray | None = None, extra_safe: bool = False
-              ) -> tuple[np.ndarray, float]:
-        """The cheapest MTA's columns and cost on the answers (plus one extra trace)."""
-        safe, unsafe = self.safe, self.unsafe
-        if extra is not None:
-            safe = np.concatenate([safe, extra[None]]) if extra_safe else safe
-            unsafe = unsafe if extra_safe else [*unsafe, extra]
-        negatives = np.stack(unsafe) if unsafe else np.zeros((0, safe.shape[1]), bool)
-        values = np.concatenate([safe, negatives])
+    def _cost(self, extra: np.ndarray | None = None, extra_safe: bool = False) -> tuple[
+        np.ndarray, float
+    ]:
+        """The cheapest MTA's columns and cost on the answers (plus one extra trace); cost inf
+        when no MTA of the class is consistent."""
+        safe, unsafe_count = self.safe, self.unsafe_count
+        if extra is not None and extra_safe:
+            safe = np.concatenate([safe, extra[None]])
+        elif extra is not None:
+            unsafe_count = unsafe_count + extra
+        forbidden = (unsafe_count >= self.margin)[None]  # one row standing for the unsafe ones
+        values = np.concatenate([safe, forbidden])
         labels = np.arange(len(values)) < len(safe)
-        soft = self.error_cost is not None
-        solution = solve_occam_ilp(values, labels, self.lengths, soft=soft,
-                                   error_cost=self.error_cost or 2.0)  # fmt: skip
-        return solution.columns, solution.objective  # inf when (hard form) infeasible
+        solution = solve_occam_ilp(values, labels, self.lengths, soft=False)
+        return solution.columns, solution.objective
 
     def occam_settled(self, letters: np.ndarray) -> bool | None:
         """The cheapest consistent MTA's label for the trace, if the opposite label costs at
