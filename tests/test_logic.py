@@ -78,6 +78,8 @@ def test_equality_ignores_order_duplicates_and_capacity():
         (lambda: MTA.parse("F(ab)", "abc"), r"position 3: expected '\)', got 'b'"),
         (lambda: MTA.parse("F(a)) ", "abc"), r"position 4: unexpected '\)'"),
         (lambda: MTA.parse("F(x)", "abc"), r"unknown letter 'x'"),
+        (lambda: MTA.parse("a & | b", "abc"), r"position 4: the '&' at position 2 has nothing"),
+        (lambda: MTA.parse("a & b", "abc"), r"position 2: '&' belongs inside F\(x & F\(y\)\)"),
         (lambda: logic.strings_to_array(["ab", "aq"], "abc"), r"'q' at position 1 of trace 1"),
         (lambda: logic.strings_to_array(["abc"], "abc", max_len=2), r"trace 0 has length 3"),
         (lambda: logic.encode(MTA.parse("abc", "abc"), max_depth=2), r"length 3 > max_depth=2"),

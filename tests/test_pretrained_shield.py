@@ -64,3 +64,14 @@ def test_missing_and_damaged_checkpoints_raise_value_error(tmp_path):
         checkpoint.restore_params(str(tmp_path / "damaged" / "checkpoints"))
     with pytest.raises(ValueError, match="level must be in 1..5"):
         evaluate_checkpoint(str(PRETRAINED), env=None, level=7, episodes=8, seed=0)
+
+
+def test_a_shield_in_an_env_it_was_not_trained_for_is_a_clear_error(capsys):
+    from tljax.__main__ import main
+
+    args = ["evaluate-shield", "--checkpoint", str(MAZE), "--env", "Letter-7x7", "--episodes", "4"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "trained on Maze-11x11" in err and "cannot act in Letter-7x7" in err
+    with pytest.raises(ValueError, match="config field 'env' must be one of"):
+        evaluate_checkpoint(str(MAZE), env="Maze-12x12", level=1, episodes=4, seed=0)

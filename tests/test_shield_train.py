@@ -200,6 +200,45 @@ def test_conv_strides_round_trip_through_json(tmp_path):
     assert PretrainConfig.from_json(str(path)) == stepped
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("epsilon_decay_iterations", 0, "must be positive"),
+        ("epsilon_start", 1.5, r"in \[0, 1\]"),
+        ("epsilon_end", -0.1, r"in \[0, 1\]"),
+        ("target_tau", 0.0, r"in \(0, 1\]"),
+        ("promote_threshold", 2.0, r"in \[0, 1\]"),
+        ("lower_level_fraction", -0.5, r"in \[0, 1\]"),
+        ("mixed_lower_fraction", 1.5, r"in \[0, 1\]"),
+        ("learning_starts", -1, ">= 0"),
+        ("layout_pool_size", -8, ">= 0"),
+        ("seed", -1, ">= 0"),
+        ("total_iterations", 0, "must be positive"),
+        ("minutes", 0.0, "positive or null"),
+        ("huber_delta", 0.0, "must be positive"),
+        ("max_grad_norm", -1.0, "must be positive"),
+        ("env", "Lettr-7x7", "must be one of Letter-7x7"),
+        ("env", "Toy-5x6-3", "Toy-<size>x<size>-<letters>"),
+        ("num_envs", "4", "must be an integer"),
+        ("num_envs", 4.0, "must be an integer"),
+        ("learning_rate", True, "must be a number"),
+        ("minutes", "10", "must be a number or null"),
+        ("her", 1, "true or false"),
+        ("loss", 3, "must be a string"),
+    ],
+)
+def test_every_field_is_checked_with_an_error_naming_it(field, value, message):
+    with pytest.raises(ValueError, match=f"config field '{field}' {message}|'{field}'.*{message}"):
+        TINY.replace(**{field: value})
+
+
+def test_valid_edge_values_are_accepted():
+    for field, value in [("epsilon_end", 0.0), ("epsilon_start", 1.0), ("target_tau", 1.0),
+                         ("minutes", None), ("learning_starts", 0), ("env", "Toy-5x5-3"),
+                         ("learning_rate", 1)]:  # fmt: skip
+        assert getattr(TINY.replace(**{field: value}), field) == value
+
+
 def test_config_diff_reads_a_missing_field_as_its_default():
     """A checkpoint saved before a field existed matches a config that leaves the field at its
     default, and differs from one that does not (the Maze default's ``mixed_learning_rate``)."""

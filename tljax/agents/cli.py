@@ -135,6 +135,28 @@ ENSEMBLE_FIELDS = (
 )  # fmt: skip
 
 
+def check_env_fits(config: PretrainConfig, env: str) -> None:
+    """Raises ValueError unless a shield trained with ``config`` can act in ``env``: the same
+    letters and the same observation shape (what its parameters were built for)."""
+    import jax
+
+    from tljax.agents.pretrain import make_env
+
+    config.replace(env=env)  # an unknown name: ValueError naming the field
+    shapes = {}
+    for name in (config.env, env):
+        world, params = make_env(name, config.max_episode_steps)
+        obs = jax.eval_shape(world.reset, jax.random.key(0), params)[0]
+        shapes[name] = (tuple(obs.shape), int(world.num_letters))
+    if shapes[config.env] != shapes[env]:
+        (trained_obs, trained_letters), (obs, letters) = shapes[config.env], shapes[env]
+        raise ValueError(
+            f"the shield was trained on {config.env} (observation {trained_obs}, "
+            f"{trained_letters} letters) and cannot act in {env} (observation {obs}, "
+            f"{letters} letters): pass --env {config.env} or another shield"
+        )
+
+
 def evaluate_checkpoint(
     checkpoint_dir: str | Sequence[str],
     *,
@@ -183,7 +205,8 @@ def evaluate_checkpoint(
             params = stack_params([p for p, _ in restored])
         except ValueError as error:  # network i is dirs[i]
             raise ValueError(f"checkpoints {dirs}: {error}") from None
-    if env is not None:
+    if env is not None and env != config.env:
+        check_env_fits(config, env)
         config = config.replace(env=env)
     if not 1 <= level <= config.max_depth:
         raise ValueError(f"level must be in 1..{config.max_depth}, got {level}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from typing import Any
 
 from tljax.agents.dqn import LOSSES
@@ -105,6 +106,7 @@ class PretrainConfig:
     minutes: float | None = 27.0  # + compile and final evaluation: about 30 min in all
 
     def __post_init__(self):
+        self._check_types()
         strides = self.conv_strides
         if (
             not isinstance(strides, (tuple, list))
@@ -205,6 +207,60 @@ class PretrainConfig:
             )
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
+        self._check_ranges()
+
+    def _check_types(self) -> None:
+        """Each field's type (JSON and flags give strings, floats for ints, bools for numbers)."""
+        for field in dataclasses.fields(self):
+            value, kind = getattr(self, field.name), field.type
+            optional = "None" in kind
+            if (value is None and optional) or field.name == "mixed_learning_rate_from_level":
+                continue  # the latter has its own check (type and range) below
+            if kind.startswith("int"):
+                ok = isinstance(value, int) and not isinstance(value, bool)
+                want = "an integer"
+            elif kind.startswith("float"):
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+                want = "a number"
+            elif kind == "bool":
+                ok, want = isinstance(value, bool), "true or false"
+            elif kind == "str":
+                ok, want = isinstance(value, str), "a string"
+            else:  # tuples, checked with their meaning below
+                continue
+            if not ok:
+                none = " or null" if optional else ""
+                raise ValueError(f"config field {field.name!r} must be {want}{none}, got {value!r}")
+
+    def _check_ranges(self) -> None:
+        """The ranges the fields above the structural checks do not cover."""
+        unit = ("epsilon_start", "epsilon_end", "promote_threshold", "lower_level_fraction",
+                "mixed_lower_fraction")  # fmt: skip
+        for name in unit:
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"config field {name!r} must be in [0, 1], got {value}")
+        if not 0.0 < self.target_tau <= 1.0:
+            raise ValueError(f"config field 'target_tau' must be in (0, 1], got {self.target_tau}")
+        positive = ("epsilon_decay_iterations", "total_iterations", "huber_delta", "max_grad_norm")
+        for name in positive:
+            value = getattr(self, name)
+            if not value > 0:
+                raise ValueError(f"config field {name!r} must be positive, got {value}")
+        if self.minutes is not None and not self.minutes > 0:
+            raise ValueError(f"config field 'minutes' must be positive or null, got {self.minutes}")
+        for name in ("seed", "learning_starts", "layout_pool_size", "her_episodes_per_iteration"):
+            value = getattr(self, name)
+            if value < 0:
+                raise ValueError(f"config field {name!r} must be >= 0, got {value}")
+        from tljax.envs.registry import registered_envs
+
+        toy = re.fullmatch(r"Toy-(\d+)x\1-(\d+)", self.env)
+        if self.env not in registered_envs() and toy is None:
+            raise ValueError(
+                f"config field 'env' must be one of {', '.join(registered_envs())} or "
+                f"Toy-<size>x<size>-<letters>, got {self.env!r}"
+            )
 
     def _checked_steps(self, steps: Any) -> tuple[tuple[int, float], ...]:
         """``mixed_learning_rate_steps`` as a tuple of ``(int, float)`` (JSON gives lists).

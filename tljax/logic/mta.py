@@ -204,6 +204,17 @@ def _parse_term(term: str, offset: int, alphabet: str) -> str:
             raise ValueError(f"bad syntax at position {offset + position}: {term[position:]!r}")
         tokens.append((match.group(1), offset + match.start(1)))
         position = match.end()
+    if tokens and tokens[0][0] != "F(" and any(token == "&" for token, _ in tokens):
+        amp = next(where for token, where in tokens if token == "&")
+        after = [token for token, where in tokens if where > amp]
+        if not after:  # e.g. "a & | b": nothing between '&' and the '|' or the end
+            end = offset + len(term)  # the "|" that ends the term, or the end of the text
+            raise ValueError(f"bad syntax at position {end}: the '&' at position {amp} has "
+                             "nothing after it")  # fmt: skip
+        raise ValueError(
+            f"bad syntax at position {amp}: '&' belongs inside F(x & F(y)); to say x then y, "
+            "write the path xy"
+        )
     letters: list[str] = []
     index = 0
     depth = 0
