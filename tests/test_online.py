@@ -494,6 +494,33 @@ def test_a_resumed_run_equals_an_uninterrupted_one(uninterrupted, agent, tmp_pat
     chex.assert_trees_all_equal(final_state(out_b, agent), final_state(out_a, agent))
 
 
+@pytest.mark.parametrize("damage", ["garbage-meta", "missing-state"])
+def test_resume_sets_a_damaged_newest_checkpoint_aside_and_continues_exactly(
+    uninterrupted, agent, tmp_path, capsys, damage
+):
+    """A crash during a save leaves the newest checkpoint unreadable: --resume falls back to the
+    one before, says which step it skipped, and still ends where an unbroken run ends."""
+    out_a, results_a = uninterrupted
+    out_b = tmp_path / "damaged"
+    config = RESUME.replace(checkpoint_every=1)
+    run_online(config.replace(episodes=24), LETTER_SHIELD, TRUTH, str(out_b), progress=False)
+    ckpt = out_b / "checkpoints"
+    newest = max(int(p.name) for p in ckpt.iterdir() if p.name.isdigit())
+    if damage == "garbage-meta":
+        (ckpt / str(newest) / "meta" / "metadata").write_text("{not json")
+    else:
+        shutil.rmtree(ckpt / str(newest) / "state")
+    results_b = run_online(config, LETTER_SHIELD, TRUTH, str(out_b), resume=True, progress=False)
+    err = capsys.readouterr().err
+    assert f"--resume skipped step {newest}" in err and str(ckpt / str(newest)) in err
+    assert (ckpt / f"{checkpoint.DAMAGED_PREFIX}{newest}").is_dir()  # set aside, not deleted
+    assert [without(r, {"wall_s"}) for r in read_log(out_b)] == [
+        without(r, {"wall_s"}) for r in read_log(out_a)
+    ]
+    assert untimed(results_b) == untimed(results_a)
+    chex.assert_trees_all_equal(final_state(out_b, agent), final_state(out_a, agent))
+
+
 def test_resume_reuses_answers_given_after_the_last_checkpoint(stopped_terminal_run, tmp_path):
     out = tmp_path / "terminal"
     shutil.copytree(stopped_terminal_run[0], out)

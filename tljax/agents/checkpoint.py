@@ -159,15 +159,60 @@ def latest_step(directory: str) -> int | None:
 
 
 def _restore(directory: str, step: int, args: ocp.args.Composite) -> Any:
-    """``manager.restore`` with orbax's assorted errors on a damaged checkpoint as a ValueError."""
+    """``manager.restore`` with orbax's assorted errors on a damaged checkpoint as a ValueError
+    naming the step and the files read."""
     with _manager(directory) as manager:
         try:
             return manager.restore(step, args=args)
         except (KeyError, OSError, ValueError) as error:
+            files = ", ".join(
+                os.path.join(directory, str(step), item, "metadata" if item == "meta" else "")
+                for item in args.keys()
+            )  # fmt: skip
             raise ValueError(
-                f"checkpoint {directory!r} step {step} is unreadable or incomplete "
-                f"({type(error).__name__}: {error})"
+                f"checkpoint {directory!r} step {step} is unreadable or incomplete (reading "
+                f"{files}: {type(error).__name__}: {error})"
             ) from error
+
+
+DAMAGED_PREFIX = "damaged-"  # a step set aside by restore_newest; orbax ignores the name
+
+
+def restore_newest(directory: str, restore: Any) -> tuple[Any, int, list[tuple[int, str]]]:
+    """``restore(step)`` for the newest step it succeeds on, newest first.
+
+    A step whose restore raises ValueError (a damaged or incomplete checkpoint: a crash during a
+    save, a truncated file) is moved aside to ``DAMAGED_PREFIX + step`` in ``directory``, never
+    deleted, so that a later save of the same step can go through; the next older step is tried.
+
+    Args:
+        directory: checkpoint root.
+        restore: ``restore(step) -> T``, raising ValueError when the step cannot be read.
+
+    Returns:
+        ``(restore(step), step, skipped)``, ``skipped`` holding ``(step, reason)`` of each step
+        set aside, newest first.
+
+    Raises:
+        ValueError: no step in ``directory`` could be restored (each reason named).
+    """
+    with _manager(directory) as manager:
+        steps = sorted(manager.all_steps(), reverse=True)
+    skipped: list[tuple[int, str]] = []
+    for step in steps:
+        try:
+            return restore(step), step, skipped
+        except ValueError as error:
+            if "unreadable or incomplete" not in str(error):
+                raise  # not damage (e.g. saved without its replay): the caller's error
+            skipped.append((step, str(error)))
+            aside = os.path.join(directory, f"{DAMAGED_PREFIX}{step}")
+            suffix = 0
+            while os.path.exists(aside + (f".{suffix}" if suffix else "")):
+                suffix += 1
+            os.rename(os.path.join(directory, str(step)), aside + (f".{suffix}" if suffix else ""))
+    reasons = "; ".join(reason for _, reason in skipped) or "it holds no checkpoint"
+    raise ValueError(f"no readable checkpoint in {directory!r}: {reasons}")
 
 
 def _step_or_latest(directory: str, step: int | None) -> int:

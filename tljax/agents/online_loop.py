@@ -18,6 +18,7 @@ import csv
 import dataclasses
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -393,8 +394,10 @@ def run_online(
         "constraint": str(truth), "oracle": oracle,
     }  # fmt: skip
     resuming = resume and has_checkpoint
-    if resuming:
-        meta = checkpoint.read_meta(ckpt_dir)
+    if resuming:  # a damaged newest checkpoint is set aside; the checks read the next one
+        meta, _, skipped = checkpoint.restore_newest(
+            ckpt_dir, lambda step: checkpoint.read_meta(ckpt_dir, step)
+        )
         for field in ("shield", "constraint", "oracle"):
             same_person = field == "oracle" and {meta[field], oracle} <= set(PERSON_ORACLES)
             if meta[field] != run_meta[field] and not same_person:
@@ -417,8 +420,13 @@ def run_online(
     template = {"state": state_shapes, "ends": ends_shapes}
     ends = None  # the last chunk's report (numpy), whose first host.chunk_done are processed
     if resuming:
+        (meta, restored), _, more = checkpoint.restore_newest(ckpt_dir, lambda step: (
+            checkpoint.read_meta(ckpt_dir, step), checkpoint.restore_state(ckpt_dir, template, step)
+        ))  # fmt: skip
+        for step, reason in skipped + more:
+            print(f"online: --resume skipped step {step}, set aside as "
+                  f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
         host = HostState(**meta["host"])
-        restored = checkpoint.restore_state(ckpt_dir, template)
         state, ends = restored["state"], jax.tree.map(np.asarray, restored["ends"])
         rows, _ = _read_log(log_path, host.episodes)
     else:

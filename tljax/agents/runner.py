@@ -13,6 +13,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time
 from typing import Any
 
@@ -346,11 +347,20 @@ def pretrain(
     resuming = resume and checkpoint.latest_step(ckpt_dir) is not None
     origin = {}  # where a run branched (init_from) or warm-started (init_params) from
     if resuming:
-        meta = checkpoint.read_meta(ckpt_dir)
-        diff = _config_diff(config, meta)
-        if diff:
-            raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
-        state = checkpoint.restore_state(ckpt_dir, template)
+
+        def restore(step: int) -> tuple[dict, Any]:
+            meta = checkpoint.read_meta(ckpt_dir, step)
+            diff = _config_diff(config, meta)
+            if diff:
+                raise ValueError(
+                    f"--resume: checkpoint config differs in field(s) {', '.join(diff)}"
+                )
+            return meta, checkpoint.restore_state(ckpt_dir, template, step)
+
+        (meta, state), _, skipped = checkpoint.restore_newest(ckpt_dir, restore)
+        for step, reason in skipped:
+            print(f"pretrain: --resume skipped step {step}, set aside as "
+                  f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
         origin = {k: meta[k] for k in ("init_from", "init_params") if k in meta}
     elif init_from is not None:
         state, origin["init_from"] = _branch(config, template, init_from)
