@@ -138,8 +138,8 @@ def cheapest(hypotheses, answers):
     return min(costs, default=float("inf"))
 
 
-@pytest.mark.parametrize(("truth", "cost_margin"), [("ab", 1), ("ab", 2), ("b | aa", 2)])
-def test_occam_settles_exactly_when_the_opposite_label_costs_the_margin_more(truth, cost_margin):
+@pytest.mark.parametrize(("truth", "cost_ratio"), [("ab", 1), ("ab", 2), ("b | aa", 1.5)])
+def test_occam_settles_exactly_when_the_opposite_label_costs_the_ratio_more(truth, cost_ratio):
     """Against brute force over every MTA of paths up to 2 letters over "ab", by total length."""
     truth = MTA.parse(truth, ALPHABET)
     paths = ["".join(p) for n in (1, 2) for p in itertools.product(ALPHABET, repeat=n)]
@@ -149,7 +149,7 @@ def test_occam_settles_exactly_when_the_opposite_label_costs_the_margin_more(tru
         for chosen in itertools.combinations(paths, r)
     ]
     rng = np.random.default_rng(2)
-    space = VersionSpace(num_letters=2, depth=2, cost_margin=cost_margin)
+    space = VersionSpace(num_letters=2, depth=2, cost_ratio=cost_ratio)
     answers: list[tuple[str, bool]] = []
     outcomes = set()
     for _ in range(40):
@@ -158,7 +158,7 @@ def test_occam_settles_exactly_when_the_opposite_label_costs_the_margin_more(tru
         if any(y for _, y in answers):
             base = cheapest(hypotheses, answers)
             for label in (True, False):
-                if cheapest(hypotheses, [*answers, (trace, not label)]) - base >= cost_margin:
+                if cheapest(hypotheses, [*answers, (trace, not label)]) > cost_ratio * base:
                     expected = label
         assert space.occam_settled(indices(trace)) == expected, (trace, answers)
         outcomes.add(expected)
@@ -170,19 +170,22 @@ def test_occam_settles_exactly_when_the_opposite_label_costs_the_margin_more(tru
 
 
 def test_occam_settles_what_the_exact_test_leaves_open():
-    def answered(cost_margin: float) -> VersionSpace:
-        space = VersionSpace(num_letters=4, depth=2, cost_margin=cost_margin)
+    def answered(cost_ratio: float) -> VersionSpace:
+        space = VersionSpace(num_letters=4, depth=2, cost_ratio=cost_ratio)
         for trace, label in [("ab", True), ("abd", True), ("a", False), ("b", False),
                              ("c", False), ("d", False)]:  # fmt: skip
             space.add(indices(trace, "abcd"), label)
         return space
 
-    space = answered(2)
+    space = answered(1.5)
     # "ab" is the cheapest consistent MTA (cost 2); "cd" may still be safe ("ab | cd" is
-    # consistent), so the exact test asks, but calling it safe costs the path cd: 2 letters.
+    # consistent), so the exact test asks, but calling it safe costs the path cd: 4 letters in
+    # all, more than 1.5 times 2.
     assert space.settled(indices("cd", "abcd")) is None
     assert space.occam_settled(indices("cd", "abcd")) is False
-    assert answered(3).occam_settled(indices("cd", "abcd")) is None
     assert space.occam_settled(indices("cab", "abcd")) is True
+    # With the default ratio 2, "ab | cd" (4 = 2 x 2) stays in play: "cd" is asked.
+    assert answered(2).occam_settled(indices("cd", "abcd")) is None
+    assert answered(2).occam_settled(indices("cab", "abcd")) is True  # calling it unsafe: inf
     # Before any safe answer the cheapest MTA is false: nothing is settled this way.
     assert VersionSpace(4, 2).occam_settled(indices("cd", "abcd")) is None

@@ -25,8 +25,12 @@ has a path longer than ``depth`` the tests are relative to the class, as the lea
 ``--query occam`` settles more, with the learner's own bias: after the exact tests above, a trace
 the answers leave open is settled when the cheapest MTA (total path length, the ILP learner's
 objective, :func:`tljax.learn.ilp.solve_occam_ilp`) consistent with the answers gives it a label,
-and every MTA consistent with the answers and the opposite label costs at least ``cost_margin``
-letters more, or none exists. One ILP per answer (the current optimum) and one per open trace
+and every MTA consistent with the answers and the opposite label costs more than ``cost_ratio``
+(2) times as much, or none exists. A fixed margin instead (say 2 letters) freezes on a missing
+disjunct: for ``ab | cd`` learned as ``ab`` (2 letters), a trace that only ``cd`` makes safe
+would cost exactly 2 letters more to call safe, so it is settled unsafe and never asked. The
+ratio keeps every hypothesis up to twice the current size in play, so a constraint with one
+more disjunct than learned so far is still asked about. One ILP per answer (the current optimum) and one per open trace
 (the opposite label), both the hard set cover: with ``margin = m`` a path is forbidden once ``m``
 unsafe answers hold it, as above. Unlike the exact tests this can settle a trace wrongly while
 the answers are few; such a trace is never asked and never trained on.
@@ -75,25 +79,25 @@ class VersionSpace:
         num_letters: alphabet size.
         depth: longest path of the hypotheses (the learner's ``max_depth``).
         margin: answers needed to forbid a path or settle a trace safe: 1 for clean labels.
-        cost_margin: for :meth:`occam_settled`, how many letters more the opposite label must
-            cost.
+        cost_ratio: for :meth:`occam_settled`, how many times the current cost the opposite
+            label must exceed.
 
     Raises:
-        ValueError: ``depth`` or ``margin`` below 1, ``cost_margin`` not positive, or a class
+        ValueError: ``depth`` or ``margin`` below 1, ``cost_ratio`` below 1, or a class
             too big to enumerate.
     """
 
-    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_margin: float = 2.0):
+    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_ratio: float = 2.0):
         if depth < 1 or margin < 1:
             raise ValueError(f"depth and margin must be >= 1, got {depth}, {margin}")
-        if cost_margin <= 0:
-            raise ValueError(f"cost_margin must be > 0, got {cost_margin}")
+        if cost_ratio < 1:
+            raise ValueError(f"cost_ratio must be >= 1, got {cost_ratio}")
         table = prefix_table(num_letters, depth)
         size = table.num_prefixes
         if size > 200_000:
             raise ValueError(f"{size} paths of up to {depth} letters are too many to track")
         self.num_letters, self.depth, self.margin = num_letters, depth, margin
-        self.cost_margin = cost_margin
+        self.cost_ratio = cost_ratio
         self.lengths = table.lengths
         self.unsafe_count = np.zeros(size, np.int64)  # unsafe traces holding each path
         self.safe = np.zeros((0, size), bool)  # [S, P] subsequence vectors of the safe traces
@@ -142,7 +146,7 @@ class VersionSpace:
 
     def occam_settled(self, letters: np.ndarray) -> bool | None:
         """The cheapest consistent MTA's label for the trace, if the opposite label costs at
-        least ``cost_margin`` letters more (or is infeasible); else None (ask). None before any
+        more than ``cost_ratio`` times as much (or is infeasible); else None (ask). None before any
         safe answer (the cheapest MTA would be ``false``)."""
         if not len(self.safe):
             return None
@@ -154,4 +158,4 @@ class VersionSpace:
         vector = self.vector(letters)
         label = bool(vector[columns].any())
         _, opposite = self._cost(vector, extra_safe=not label)
-        return label if opposite - cost >= self.cost_margin - 1e-9 else None
+        return label if opposite > self.cost_ratio * cost + 1e-9 else None
