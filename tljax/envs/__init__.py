@@ -15,11 +15,20 @@ from tljax.envs.letter import (
     LetterLayout,
     LetterParams,
     LetterState,
+    ascii_letter,
     letter_layout_valid,
+    render_letter,
 )
-from tljax.envs.maze import MazeEnv, MazeLayout, MazeParams, MazeState, maze_layout_solvable
+from tljax.envs.maze import (
+    MazeEnv,
+    MazeLayout,
+    MazeParams,
+    MazeState,
+    ascii_maze,
+    maze_layout_solvable,
+    render_maze,
+)
 from tljax.envs.registry import make, registered_envs
-from tljax.envs.rendering import ascii_letter, ascii_maze, render_letter, render_maze
 from tljax.envs.types import ACTION_NAMES, DOWN, LEFT, NO_LETTER, RIGHT, UP, Environment, Wrapper
 from tljax.envs.wrappers import AutoResetWrapper, TaskEnvState, TaskParams, TaskWrapper
 

@@ -45,6 +45,7 @@ from tljax.envs.grid import (
     select_by_action,
     shift_view,
 )
+from tljax.envs.rendering import ascii_letter_cells, render_letter_cells
 from tljax.envs.types import MOVES, NO_LETTER, Environment, move_offsets
 
 EMPTY = -1  # code of a cell without a letter
@@ -289,13 +290,9 @@ class LetterEnv(Environment[LetterParams, LetterState]):
         )
 
     def render(self, state: LetterState, params: LetterParams) -> jax.Array:
-        from tljax.envs.rendering import render_letter
-
         return render_letter(state, self.num_letters)
 
     def render_ascii(self, state: LetterState, params: LetterParams) -> str:
-        from tljax.envs.rendering import ascii_letter
-
         return ascii_letter(state, self.num_letters)
 
 
@@ -331,3 +328,20 @@ def letter_layout_valid(layout: LetterLayout) -> jax.Array:
         layout.agent_start[0], layout.agent_start[1]
     ]
     return letters_ok & region_ok & start_ok
+
+
+def render_letter(state: LetterState, num_letters: int) -> jax.Array:
+    """uint8[H * CELL, W * CELL, 3]: a top-down picture of one Letter state (jittable; see
+    :mod:`tljax.envs.rendering`)."""
+    return render_letter_cells(
+        letters_grid(state, num_letters), reward_region_grid(state, num_letters),
+        state.reward_collected, state.position, num_letters,
+    )  # fmt: skip
+
+
+def ascii_letter(state: LetterState, num_letters: int) -> str:
+    """Text picture of one (unbatched) Letter state, one line per row, then a status line."""
+    return ascii_letter_cells(
+        letters_grid(state, num_letters), reward_region_grid(state, num_letters),
+        state.reward_collected, state.position, state.time, num_letters,
+    )  # fmt: skip

@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from tljax.envs.cells import EMPTY, FIRST_LETTER, NUM_DOORS, WALL, door_code, key_code
 from tljax.envs.grid import (
     absolute,
     centre_plane,
@@ -56,26 +57,15 @@ from tljax.envs.grid import (
     select_by_action,
     shift_view,
 )
+from tljax.envs.rendering import ascii_maze_cells, render_maze_cells
 from tljax.envs.types import MOVES, NO_LETTER, Environment, move_offsets
 
-EMPTY = 0
-WALL = 1
-FIRST_LETTER = 2  # code of letter i is FIRST_LETTER + i
-NUM_DOORS = 2
+__all__ = ["EMPTY", "FIRST_LETTER", "NUM_DOORS", "WALL", "door_code", "key_code"]  # re-exported
+
 NUM_ROOMS = 4
 VIEWS = ("torus", "padded")
 # Rooms joined by corridor c: CORRIDOR_ROOMS[c] = (room a, room b).
 CORRIDOR_ROOMS = ((0, 1), (2, 3), (0, 2), (1, 3))
-
-
-def key_code(num_letters: int, k: int | jax.Array) -> int | jax.Array:
-    """Cell code of key ``k``."""
-    return FIRST_LETTER + num_letters + k
-
-
-def door_code(num_letters: int, k: int | jax.Array) -> int | jax.Array:
-    """Cell code of (locked) door ``k``."""
-    return FIRST_LETTER + num_letters + NUM_DOORS + k
 
 
 class MazeLayout(struct.PyTreeNode):
@@ -373,13 +363,9 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         return ~(around[..., 0] | locked)
 
     def render(self, state: MazeState, params: MazeParams) -> jax.Array:
-        from tljax.envs.rendering import render_maze
-
         return render_maze(state, self.num_letters)
 
     def render_ascii(self, state: MazeState, params: MazeParams) -> str:
-        from tljax.envs.rendering import ascii_maze
-
         return ascii_maze(state, self.num_letters)
 
 
@@ -444,3 +430,15 @@ def maze_layout_solvable(layout: MazeLayout, num_letters: int) -> jax.Array:
     items = (grid >= FIRST_LETTER) & (grid < first_door)
     start_ok = grid[layout.agent_start[0], layout.agent_start[1]] == EMPTY
     return jnp.all(~items | reached) & start_ok
+
+
+def render_maze(state: MazeState, num_letters: int) -> jax.Array:
+    """uint8[H * CELL, W * CELL, 3]: a top-down picture of one Maze state (jittable; see
+    :mod:`tljax.envs.rendering`)."""
+    return render_maze_cells(absolute_grid(state), state.position, num_letters)
+
+
+def ascii_maze(state: MazeState, num_letters: int) -> str:
+    """Text picture of one (unbatched) Maze state, one line per row, then a status line."""
+    return ascii_maze_cells(absolute_grid(state), state.position, state.held_keys, state.time,
+                            num_letters)  # fmt: skip

@@ -4,7 +4,8 @@ The RGB image is top-down and absolute (not egocentric), ``CELL`` pixels per cel
 coloured cells with a 3x5 glyph (``A``.. ``L``; later letters get a colour only), the reward region
 light green (grey-green once collected), walls grey, keys gold with their number, locked doors
 brown with their number, the agent a red frame around its cell (so the cell under it stays
-visible).
+visible). The functions here draw cell arrays; ``letter.render_letter`` and ``maze.render_maze``
+(and their ``ascii_*``) hand them a state's cells, so this module imports no env.
 
 ASCII legend: ``.`` empty, ``#`` wall, ``a``.. letters, ``~`` reward region (``,`` once
 collected), ``x``/``y`` keys 0/1, ``X``/``Y`` the doors they open, ``@`` the agent.
@@ -16,17 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tljax.envs.letter import LetterState, letters_grid, reward_region_grid
-from tljax.envs.maze import (
-    EMPTY,
-    FIRST_LETTER,
-    NUM_DOORS,
-    WALL,
-    MazeState,
-    absolute_grid,
-    door_code,
-    key_code,
-)
+from tljax.envs.cells import EMPTY, FIRST_LETTER, NUM_DOORS, WALL, door_code, key_code
 
 CELL = 16  # pixels per cell side
 
@@ -109,38 +100,37 @@ def _compose(colours: jax.Array, glyphs: jax.Array, position: jax.Array) -> jax.
     return image.astype(jnp.uint8)
 
 
-def render_letter(state: LetterState, num_letters: int) -> jax.Array:
-    """uint8[H * CELL, W * CELL, 3]: a top-down picture of a Letter-world state (jittable).
+def render_letter_cells(letters: jax.Array, region: jax.Array, collected: jax.Array,
+                        position: jax.Array, num_letters: int) -> jax.Array:
+    """uint8[H * CELL, W * CELL, 3]: a top-down picture of a Letter world (jittable).
 
     Args:
-        state: one (unbatched) state.
+        letters: int[H, W], the letter index of each cell, -1 for none.
+        region: bool[H, W], the reward region.
+        collected: bool[], whether its reward was collected.
+        position: int32[2], the agent's ``(row, col)``.
         num_letters: the env's letter count.
     """
     colours = jnp.asarray(_letter_colours(num_letters))
-    letters = letters_grid(state, num_letters).astype(jnp.int32)
-    region = jnp.where(
-        state.reward_collected,
-        jnp.asarray(_REGION_USED, jnp.uint8),
-        jnp.asarray(_REGION, jnp.uint8),
+    letters = letters.astype(jnp.int32)
+    region_colour = jnp.where(
+        collected, jnp.asarray(_REGION_USED, jnp.uint8), jnp.asarray(_REGION, jnp.uint8)
     )
-    background = jnp.where(
-        reward_region_grid(state, num_letters)[..., None],
-        region,
-        jnp.asarray(_BACKGROUND, jnp.uint8),
-    )
+    background = jnp.where(region[..., None], region_colour, jnp.asarray(_BACKGROUND, jnp.uint8))
     cell = jnp.where((letters >= 0)[..., None], colours[jnp.clip(letters, 0)], background)
     glyphs = jnp.where((letters >= 0) & (letters < len(_LETTER_GLYPHS)), letters, -1)
-    return _compose(cell, glyphs, state.position)
+    return _compose(cell, glyphs, position)
 
 
-def render_maze(state: MazeState, num_letters: int) -> jax.Array:
-    """uint8[H * CELL, W * CELL, 3]: a top-down picture of a Maze-world state (jittable).
+def render_maze_cells(grid: jax.Array, position: jax.Array, num_letters: int) -> jax.Array:
+    """uint8[H * CELL, W * CELL, 3]: a top-down picture of a Maze world (jittable).
 
     Args:
-        state: one (unbatched) state.
+        grid: int[H, W], absolute cell codes (:mod:`tljax.envs.cells`).
+        position: int32[2], the agent's ``(row, col)``.
         num_letters: the env's letter count.
     """
-    grid = absolute_grid(state).astype(jnp.int32)
+    grid = grid.astype(jnp.int32)
     colours = jnp.asarray(_letter_colours(num_letters))
     letter = grid - FIRST_LETTER
     is_letter = (letter >= 0) & (letter < num_letters)
@@ -156,19 +146,21 @@ def render_maze(state: MazeState, num_letters: int) -> jax.Array:
     glyphs = jnp.where(is_letter & (letter < len(_LETTER_GLYPHS)), letter, -1)
     glyphs = jnp.where(is_key, digit + grid - first_key, glyphs)
     glyphs = jnp.where(is_door, digit + grid - first_door, glyphs)
-    return _compose(cell, glyphs, state.position)
+    return _compose(cell, glyphs, position)
 
 
 def _letter_char(index: int) -> str:
     return chr(ord("a") + index)
 
 
-def ascii_letter(state: LetterState, num_letters: int) -> str:
-    """Text picture of one (unbatched) Letter-world state, one line per row (host only)."""
-    letters = np.asarray(letters_grid(state, num_letters))
-    region = np.asarray(reward_region_grid(state, num_letters))
-    collected = bool(state.reward_collected)
-    row, col = (int(v) for v in np.asarray(state.position))
+def ascii_letter_cells(letters: jax.Array, region: jax.Array, collected: jax.Array,
+                       position: jax.Array, time: jax.Array, num_letters: int) -> str:
+    """Text picture of a Letter world (host only); arguments as :func:`render_letter_cells`,
+    plus the step count ``time``."""
+    del num_letters  # the letters are drawn by index
+    letters, region = np.asarray(letters), np.asarray(region)
+    collected = bool(collected)
+    row, col = (int(v) for v in np.asarray(position))
     lines = []
     for r in range(letters.shape[0]):
         chars = []
@@ -186,15 +178,17 @@ def ascii_letter(state: LetterState, num_letters: int) -> str:
     lines.append(
         f"agent (row {row}, col {col})"
         + (f" on '{_letter_char(under)}'" if under >= 0 else "")
-        + f", t={int(state.time)}"
+        + f", t={int(time)}"
     )
     return "\n".join(lines)
 
 
-def ascii_maze(state: MazeState, num_letters: int) -> str:
-    """Text picture of one (unbatched) Maze-world state (host only)."""
-    grid = np.asarray(absolute_grid(state)).astype(int)
-    row, col = (int(v) for v in np.asarray(state.position))
+def ascii_maze_cells(grid: jax.Array, position: jax.Array, held_keys: jax.Array,
+                     time: jax.Array, num_letters: int) -> str:
+    """Text picture of a Maze world (host only); arguments as :func:`render_maze_cells`, plus
+    the keys held (bool[NUM_DOORS]) and the step count ``time``."""
+    grid = np.asarray(grid).astype(int)
+    row, col = (int(v) for v in np.asarray(position))
     first_key, first_door = key_code(num_letters, 0), door_code(num_letters, 0)
     key_chars, door_chars = "xy", "XY"
     lines = []
@@ -215,12 +209,12 @@ def ascii_maze(state: MazeState, num_letters: int) -> str:
             else:
                 chars.append(".")
         lines.append("".join(chars))
-    held = [key_chars[k] for k in range(NUM_DOORS) if bool(state.held_keys[k])]
+    held = [key_chars[k] for k in range(NUM_DOORS) if bool(np.asarray(held_keys)[k])]
     under = grid[row, col]
     on_letter = FIRST_LETTER <= under < first_key
     lines.append(
         f"agent (row {row}, col {col})"
         + (f" on '{_letter_char(under - FIRST_LETTER)}'" if on_letter else "")
-        + f", holding [{','.join(held)}], t={int(state.time)}"
+        + f", holding [{','.join(held)}], t={int(time)}"
     )
     return "\n".join(lines)

@@ -30,10 +30,11 @@ and every MTA consistent with the answers and the opposite label costs more than
 disjunct: for ``ab | cd`` learned as ``ab`` (2 letters), a trace that only ``cd`` makes safe
 would cost exactly 2 letters more to call safe, so it is settled unsafe and never asked. The
 ratio keeps every hypothesis up to twice the current size in play, so a constraint with one
-more disjunct than learned so far is still asked about. One ILP per answer (the current optimum) and one per open trace
-(the opposite label), both the hard set cover: with ``margin = m`` a path is forbidden once ``m``
-unsafe answers hold it, as above. Unlike the exact tests this can settle a trace wrongly while
-the answers are few; such a trace is never asked and never trained on.
+more disjunct than learned so far is still asked about. One ILP per answer (the current
+optimum) and one per open trace (the opposite label), both the hard set cover: with
+``margin = m`` a path is forbidden once ``m`` unsafe answers hold it, as above. Unlike the
+exact tests this can settle a trace wrongly while the answers are few; such a trace is never
+asked and never trained on.
 
 Cost: one subsequence vector per trace, ``sum_l |letters|^l`` booleans (584 for 8 letters at
 depth 3), built in ``O(len(t) * |letters|^depth)`` numpy operations, and one pass over the safe
