@@ -63,7 +63,9 @@ def register(subparsers) -> None:
                    help="questions asked per refit window (default: every episode)")
     p.add_argument("--query", choices=QUERY_MODES, default="all",
                    help="all: ask about every episode; uncertain: only about episodes whose "
-                        "label the answers so far do not settle")
+                        "label the answers so far do not settle; occam (experimental: it can "
+                        "freeze on a wrong phi_hat, see experiments/results/online): also not "
+                        "about those the cheapest consistent MTA labels by a wide margin")
     p.add_argument("--label-budget", type=_count(1), default=None,
                    help="most answers in the whole run (default: no limit)")
     p.add_argument("--learner", choices=LEARNERS, default="tlnn")
