@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_envs_maze import ENV, PARAMS, run, toy_grid, toy_state
+from maze_toy import ENV, PARAMS, run, toy_grid, toy_state
 
 from tljax.envs.maze import FIRST_LETTER, absolute_grid
 from tljax.logic.encoding import TaskState

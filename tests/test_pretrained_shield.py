@@ -14,11 +14,17 @@ PRETRAINED = pathlib.Path(__file__).resolve().parents[1] / "pretrained" / "lette
 MAZE = PRETRAINED.parent / "maze-shield"
 
 
+def saved_iteration(shield: pathlib.Path) -> int:
+    """The iteration the committed shield's checkpoint records (so a replaced shield needs no
+    test edit)."""
+    return int(checkpoint.read_meta(checkpoint.checkpoints_in(str(shield)))["iteration"])
+
+
 def test_committed_letter_shield_solves_unseen_level3_tasks():
     # 128 episodes: the shield measured 0.992 at level 3 over 500 episodes (results.json), so a
     # rate under 0.85 means the network code no longer matches the committed parameters.
     result = evaluate_checkpoint(str(PRETRAINED), env=None, level=3, episodes=128, seed=11)
-    assert result["env"] == "Letter-7x7" and result["iteration"] == 96000
+    assert result["env"] == "Letter-7x7" and result["iteration"] == saved_iteration(PRETRAINED)
     assert result["success_rate"] >= 0.85
 
 
@@ -27,12 +33,13 @@ def test_committed_maze_shield_solves_unseen_level1_tasks():
     # --params ema --save). 64 episodes: it measured 0.974 at level 1 over 2000 (results.json),
     # so under 0.85 means the network code no longer matches the committed parameters.
     result = evaluate_checkpoint(str(MAZE), env=None, level=1, episodes=64, seed=11)
-    assert result["env"] == "Maze-11x11" and result["iteration"] == 389500
+    assert result["env"] == "Maze-11x11" and result["iteration"] == saved_iteration(MAZE)
     assert result["mask_blocked_actions"] and result["success_rate"] >= 0.85
 
     # Scored together, shields act on their mean Q: two copies act as one.
     twice = evaluate_checkpoint([str(MAZE)] * 2, env=None, level=1, episodes=64, seed=11)
-    assert twice["checkpoint"] == [str(MAZE)] * 2 and twice["iteration"] == [389500] * 2
+    assert twice["checkpoint"] == [str(MAZE)] * 2
+    assert twice["iteration"] == [saved_iteration(MAZE)] * 2
     assert twice["success_rate"] == result["success_rate"]
     with pytest.raises(ValueError, match="config field 'env' = 'Letter-7x7'"):
         evaluate_checkpoint([str(MAZE), str(PRETRAINED)], env=None, level=1, episodes=8, seed=0)
