@@ -46,7 +46,7 @@ online: $(STAMP)
 # experiments/labelling_page.py.
 browser-deps: $(STAMP)
 	command -v chromium >/dev/null && command -v chromedriver >/dev/null && command -v dot >/dev/null \
-		|| (apt-get update -qq && apt-get install -y -qq chromium chromium-driver graphviz)
+		|| (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver graphviz)
 	$(PY) -m pip install -q -e ".[dev,browser]"
 
 bench: $(STAMP_BENCH)

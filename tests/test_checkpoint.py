@@ -114,3 +114,4 @@ def test_pretrain_survives_sigkills_mid_chunk_and_mid_save(tmp_path):
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["kills"] == 5 and result["final_params_equal"] is True
     assert result["iterations"] == 400
+

@@ -22,6 +22,17 @@ from collections.abc import Sequence
 
 from tljax.agents.config import ABLATIONS, PretrainConfig, default_config, with_ablation
 
+_OFF = "none"
+
+
+def _target(text: str) -> float | str:
+    if text.lower() == _OFF:
+        return _OFF
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'none', got {text!r}") from None
+
 
 def register(subparsers) -> None:
     """Adds ``pretrain``, ``evaluate-shield`` and ``export-state`` to an argparse subparsers."""
@@ -45,6 +56,10 @@ def register(subparsers) -> None:
                             "epsilon_start says otherwise)")
     p.add_argument("--ablation", choices=ABLATIONS, default="none")
     p.add_argument("--minutes", type=float, default=None, help="training wall-clock budget")
+    p.add_argument("--target-success", type=_target, default=None, metavar="P|none",
+                   help="end once the mean of the last target_window in-loop evaluations at the "
+                        "top level (mixed phase) reaches P; none: train for the whole budget "
+                        "(default: the config's, 0.96 on Letter, none on the Maze)")
     p.add_argument("--total-iterations", type=int, default=None)
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--chunk-iterations", type=int, default=None)
@@ -93,7 +108,11 @@ def build_config(args: argparse.Namespace) -> PretrainConfig:
         "chunk_iterations": args.chunk_iterations,
         "seed": args.seed,
     }
-    return config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    config = config.replace(**{k: v for k, v in overrides.items() if v is not None})
+    if args.target_success is not None:
+        target = None if args.target_success == _OFF else args.target_success
+        config = config.replace(target_success=target)
+    return config
 
 
 def run_pretrain(args: argparse.Namespace) -> int:

@@ -104,6 +104,11 @@ class PretrainConfig:
     total_iterations: int = 200_000
     chunk_iterations: int = 250
     minutes: float | None = 27.0  # + compile and final evaluation: about 30 min in all
+    # Early stop: once the mean of the last target_window logged in-loop evaluations at the top
+    # level in the mixed phase reaches target_success, training ends (the final evaluation then
+    # confirms it or not). None: train for the whole budget.
+    target_success: float | None = None
+    target_window: int = 4
 
     def __post_init__(self):
         self._check_types()
@@ -247,6 +252,13 @@ class PretrainConfig:
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"config field {name!r} must be positive, got {value}")
+        if self.target_success is not None and not 0.0 < self.target_success <= 1.0:
+            raise ValueError(
+                "config field 'target_success' must be in (0, 1] or null, got "
+                f"{self.target_success}"
+            )
+        if self.target_window < 1:
+            raise ValueError(f"config field 'target_window' must be >= 1, got {self.target_window}")
         if self.minutes is not None and not self.minutes > 0:
             raise ValueError(f"config field 'minutes' must be positive or null, got {self.minutes}")
         for name in ("seed", "learning_starts", "layout_pool_size", "her_episodes_per_iteration"):
@@ -360,4 +372,6 @@ def default_config(env: str = "Letter-7x7") -> PretrainConfig:
             n_step=4, conv_strides=(1, 2), mask_blocked_actions=True, mixed_learning_rate=5e-5,
             minutes=200.0, total_iterations=302_500,
         )  # fmt: skip
-    return PretrainConfig(env=env)
+    # Letter: the committed run passed all five levels after 100 s and its last-4 in-loop mean at
+    # level 5 first reached 0.96 after 615 s (experiments/results/letter_pretrain/log.csv).
+    return PretrainConfig(env=env, target_success=0.96)

@@ -33,7 +33,9 @@ CSV_FIELDS = (
 
 
 # Fields that only steer the host loop: a resumed run may change them freely.
-HOST_ONLY_FIELDS = ("total_iterations", "chunk_iterations", "minutes")
+HOST_ONLY_FIELDS = (
+    "total_iterations", "chunk_iterations", "minutes", "target_success", "target_window",
+)  # fmt: skip
 
 
 def evaluate_levels(
@@ -267,6 +269,30 @@ def _warm_start(trainer: Trainer, key: jax.Array, source: str) -> tuple[Any, dic
     return state, start
 
 
+def target_scores(rows: list[dict], config: PretrainConfig) -> list[float]:
+    """The logged in-loop evaluations the early stop judges: those at the top level in the mixed
+    phase (the average's when it promotes the curriculum), in log order.
+
+    Args:
+        rows: ``log.csv`` rows (strings or numbers), one per chunk.
+        config: the run's config.
+    """
+    column = "ema_eval_success" if config.promote_on == "ema" else "eval_success"
+    mixed = config.top_level + (1 if config.mixed_phase else 0)
+    return [
+        float(row[column]) for row in rows
+        if int(row["level"]) == mixed and int(row["eval_level"]) == config.top_level
+        and float(row[column]) >= 0
+    ]  # fmt: skip
+
+
+def target_reached(scores: list[float], config: PretrainConfig) -> bool:
+    """Whether the mean of the last ``target_window`` scores reaches ``target_success``."""
+    if config.target_success is None or len(scores) < config.target_window:
+        return False
+    return float(np.mean(scores[-config.target_window :])) >= config.target_success
+
+
 def _trim_log(log_path: str, iteration: int) -> float:
     """Drops the log rows after ``iteration`` (chunks that ran after the newest checkpoint was
     written, e.g. before a crash) and returns the training wall-clock of the last row kept."""
@@ -384,16 +410,25 @@ def pretrain(
     )
     compile_s = time.perf_counter() - t0
     total = config.total_iterations
+    scores = []  # what the early stop judges, from the log so that a resume judges the same
+    if not new_log:
+        with open(log_path, newline="") as f:
+            scores = target_scores(list(csv.DictReader(f)), config)
     start = time.perf_counter()
+    # The bar shows the budget in force: seconds when a wall-clock budget is set (the iteration
+    # count then goes in the postfix), iterations otherwise.
+    timed = config.minutes is not None
     bar = tqdm(
-        total=total, initial=int(state.iteration), disable=not progress, unit="it",
-        dynamic_ncols=True,
+        total=round(60 * config.minutes) if timed else total,
+        initial=0 if timed else int(state.iteration), disable=not progress,
+        unit="s" if timed else "it", dynamic_ncols=True,
     )  # fmt: skip
+    stopped_early = target_reached(scores, config)
     with open(log_path, "w" if new_log else "a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         if new_log:
             writer.writeheader()
-        while int(state.iteration) < total:
+        while int(state.iteration) < total and not stopped_early:
             c0 = time.perf_counter()
             n = min(k, total - int(state.iteration))
             state, metrics = chunk(state, jnp.int32(n), updates_from)
@@ -404,14 +439,18 @@ def pretrain(
             f.flush()
             meta = {"config": config.to_dict(), "level": int(state.level), **origin}
             checkpoint.save(ckpt_dir, state, meta)
-            bar.update(n)
+            bar.update(min(round(now - start), bar.total) - bar.n if timed else n)
             postfix = {"level": row["level"], "eval": f"{float(state.last_eval):.2f}"}
+            if timed:
+                postfix["it"] = f"{int(state.iteration)}/{total}"
             if config.ema_tau is not None and row["ema_eval_success"] >= 0:
                 postfix["ema"] = f"{row['ema_eval_success']:.2f}"
             bar.set_postfix(
                 **postfix, train=f"{row['train_success']:.2f}",
                 steps_s=f"{row['env_steps_per_s']:.0f}",
             )  # fmt: skip
+            scores += target_scores([row], config)
+            stopped_early = target_reached(scores, config)
             if config.minutes is not None and now - start > 60.0 * config.minutes:
                 break
     bar.close()
@@ -425,6 +464,11 @@ def pretrain(
         "train_wall_s": round(wall_before + train_s, 1),
         "train_wall_s_this_call": round(train_s, 1),
         "compile_s": round(compile_s, 1),
+        "stopped_early": stopped_early,
+        "target_success": config.target_success,
+        "target_mean": (
+            round(float(np.mean(scores[-config.target_window :])), 4) if scores else None
+        ),
         "final_episodes": final_episodes,
         **final_evaluation(trainer, shield_params(state), final_episodes),
         "checkpoint": ckpt_dir,
