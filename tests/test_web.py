@@ -212,6 +212,16 @@ def test_an_answer_without_the_page_token_or_from_another_host_is_a_403(page):
     assert oracle.token in client.get("/")[1].decode()  # the page carries it
 
 
+def test_the_page_needs_no_internet(page):
+    _, client, _, _ = page
+    status, body, kind = client.get("/")
+    text = body.decode()
+    assert status == 200 and kind.startswith("text/html")
+    # Every script, style, image and font is inline or served by tljax itself.
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", text), "external resource"
+    assert "@import" not in text and "url(" not in text
+
+
 def test_two_tabs_answering_one_episode_record_one_answer(page):
     oracle, client, path, _ = page
     client.wait_pending(0)

@@ -304,11 +304,7 @@ class PretrainConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> PretrainConfig:
         """A config from a dict of field values (unknown names raise ValueError)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
-        return cls(**values)
+        return from_fields(cls, values, "config")
 
     @staticmethod
     def read_json(path: str) -> dict[str, Any]:
@@ -350,6 +346,14 @@ def with_ablation(config: PretrainConfig, ablation: str) -> PretrainConfig:
     if ablation == "noher":
         return config.replace(her=False)
     raise ValueError(f"ablation must be one of {ABLATIONS}, got {ablation!r}")
+
+
+def from_fields(cls: Any, values: dict[str, Any], what: str) -> Any:
+    """``cls(**values)`` for a config dataclass; unknown names raise ValueError naming them."""
+    unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+        raise ValueError(f"unknown {what} field(s): {', '.join(unknown)}")
+    return cls(**values)
 
 
 def default_config(env: str = "Letter-7x7") -> PretrainConfig:

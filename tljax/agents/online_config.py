@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from tljax.agents.config import from_fields
+
 METHODS = ("proposed", "reward-shaping", "naive-shield", "known")
 LEARNERS = ("tlnn", "ilp")
 QUERY_MODES = ("all", "uncertain", "occam")  # see tljax.feedback.query
@@ -127,11 +129,7 @@ class OnlineConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> OnlineConfig:
         """A config from field values (unknown names raise ValueError)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown online config field(s): {', '.join(unknown)}")
-        return cls(**values)
+        return from_fields(cls, values, "online config")
 
     def to_dict(self) -> dict[str, Any]:
         """Field values as a JSON-ready dict."""

@@ -219,13 +219,12 @@ def refit(
 
 
 def _make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, alphabet: str,
-                 input_fn: Callable[[str], str] | None, port: int):
+                 input_fn: Callable[[str], str] | None):
+    """The oracle of ``kind``, except ``web`` (its server starts later, see run_online)."""
     if kind == "simulated":
         return SimulatedOracle(truth, noise=config.label_noise, seed=config.seed)
     if kind == "file":
         return FileOracle(path, alphabet)
-    if kind == "web":
-        return WebOracle(port=port)
     return TerminalOracle(input_fn=input_fn or input)
 
 
@@ -377,8 +376,11 @@ def run_online(
     truth = parse_constraint(
         constraint, alphabet, config.max_paths, shield_config.max_depth, env, env_params
     )
-    if kind == "file":
-        _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn, port)  # bad file: now
+    # A bad labels file is a ValueError here, before anything is written; the web oracle's
+    # server starts only once the run's input has been checked.
+    oracle_impl = None
+    if kind != "web":
+        oracle_impl = _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     labels_path = os.path.join(out_dir, "labels.jsonl")
     log_path = os.path.join(out_dir, "log.csv")
@@ -446,8 +448,8 @@ def run_online(
     uses_labels = config.method != "known"
     cap = config.max_labels_per_refit
     threshold = config.refit_every if cap is None else min(config.refit_every, cap)
-    # The web page is served while the chunk compiles; every exit below closes it.
-    oracle_impl = _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn, port)
+    if oracle_impl is None:  # the page is served while the chunk compiles; every exit closes it
+        oracle_impl = WebOracle(port=port)
 
     def observe(finished: bool = False) -> None:
         if oracle_impl.observes:

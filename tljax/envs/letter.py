@@ -343,5 +343,5 @@ def ascii_letter(state: LetterState, num_letters: int) -> str:
     """Text picture of one (unbatched) Letter state, one line per row, then a status line."""
     return ascii_letter_cells(
         letters_grid(state, num_letters), reward_region_grid(state, num_letters),
-        state.reward_collected, state.position, state.time, num_letters,
+        state.reward_collected, state.position, state.time,
     )  # fmt: skip

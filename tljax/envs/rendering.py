@@ -154,10 +154,9 @@ def _letter_char(index: int) -> str:
 
 
 def ascii_letter_cells(letters: jax.Array, region: jax.Array, collected: jax.Array,
-                       position: jax.Array, time: jax.Array, num_letters: int) -> str:
-    """Text picture of a Letter world (host only); arguments as :func:`render_letter_cells`,
-    plus the step count ``time``."""
-    del num_letters  # the letters are drawn by index
+                       position: jax.Array, time: jax.Array) -> str:
+    """Text picture of a Letter world (host only); arguments as :func:`render_letter_cells`
+    (the letters are drawn by index), plus the step count ``time``."""
     letters, region = np.asarray(letters), np.asarray(region)
     collected = bool(collected)
     row, col = (int(v) for v in np.asarray(position))
