@@ -8,7 +8,15 @@ the run time is the median of ``--repeats`` runs, interleaved across envs. One J
 
     python benchmarks/envs.py                       # N = 1, 64, 1024, 4096, 1000 steps
     python benchmarks/envs.py --devices 2           # shard_map over two CPU devices
-    python benchmarks/envs.py --reset fresh         # resample layouts on reset, no pool
+    python benchmarks/envs.py --reset pool          # resets drawn from a pre-sampled pool
+    python benchmarks/envs.py --reset fresh fresh-select --n 4096 --steps 100  # side by side
+
+``--reset fresh`` (the default) is what a user gets from ``tljax.envs.make`` and
+``AutoResetWrapper`` as they are: a fresh layout for every episode, computed only for the envs
+that are done (``reset="masked"``). ``fresh-select`` is the plain select, computing a reset for
+every env on every step, kept for the side-by-side. Each line also gives the bytes of
+observation written per second (``obs_bytes_per_s``), to show the distance to the memory
+bandwidth.
 
 Peers: navix ``Navix-Empty-8x8-v0`` (its own auto-reset, symbolic 8x8x3 obs) and xminigrid
 ``MiniGrid-Empty-8x8`` (``GymAutoResetWrapper``, 7x7x2 egocentric obs), when installed.
@@ -32,9 +40,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--reset",
-        choices=["pool", "fresh"],
-        default="pool",
-        help="pool: draw reset layouts from a pre-sampled pool; fresh: sample every reset",
+        nargs="+",
+        choices=["fresh", "fresh-select", "pool"],
+        default=["fresh"],
+        help="fresh: default params, a fresh layout per episode, only done envs reset; "
+        "fresh-select: the same, every env's reset computed and selected; "
+        "pool: resets drawn from a pre-sampled pool; several are timed in one run",
     )
     parser.add_argument("--pool-size", type=int, default=4096)
     parser.add_argument("--no-peers", action="store_true", help="skip navix and xminigrid")
@@ -58,8 +69,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 ARGS = parse_args()
 if ARGS.devices > 1:  # must happen before jax is imported
     os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "")
-        + f" --xla_force_host_platform_device_count={ARGS.devices}"
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={ARGS.devices}"
     )
 
 import jax  # noqa: E402
@@ -103,12 +113,12 @@ def generic_rollout(reset, step, num_actions: int, n: int, steps: int, consume: 
     return rollout
 
 
-def tljax_rollout(name: str, n: int, args: argparse.Namespace, key: jax.Array):
+def tljax_rollout(name: str, reset: str, n: int, args: argparse.Namespace, key: jax.Array):
     """Rollout of a tljax env under ``AutoResetWrapper`` (layouts from a pool or fresh)."""
     env, params = tljax.envs.make(name)
-    if args.reset == "pool":
+    if reset == "pool":
         params = env.make_layout_pool(key, params, args.pool_size)
-    env = tljax.envs.AutoResetWrapper(env)
+    env = tljax.envs.AutoResetWrapper(env, reset="select" if reset == "fresh-select" else "masked")
 
     def reset(keys):
         return jax.vmap(env.reset, in_axes=(0, None))(keys, params)
@@ -157,9 +167,25 @@ def xminigrid_rollout(n: int, args: argparse.Namespace):
         timestep = jax.vmap(env.step, in_axes=(None, 0, 0))(env_params, timestep, actions)
         return timestep.observation, timestep, timestep.reward
 
-    return generic_rollout(
-        reset, step, env.num_actions(env_params), n, args.steps, args.consume
-    )
+    return generic_rollout(reset, step, env.num_actions(env_params), n, args.steps, args.consume)
+
+
+def observation_bytes(label: str, key: jax.Array) -> int:
+    """Bytes of one env's observation (shape and dtype as the env returns it), by env name."""
+    if label == "navix-Empty-8x8":
+        import navix
+
+        env = navix.make("Navix-Empty-8x8-v0")
+        obs = jax.eval_shape(lambda k: env.reset(k).observation, key)
+    elif label == "xminigrid-Empty-8x8":
+        import xminigrid
+
+        env, env_params = xminigrid.make("MiniGrid-Empty-8x8")
+        obs = jax.eval_shape(lambda k: env.reset(env_params, k).observation, key)
+    else:
+        env, params = tljax.envs.make(label)
+        obs = jax.eval_shape(lambda k: env.reset(k, params)[0], key)
+    return obs.size * obs.dtype.itemsize
 
 
 def shard(rollout_for_n, n: int, devices: int):
@@ -202,13 +228,23 @@ def main() -> int:
         if n % args.devices:
             continue
         builders = {}
+        ours = {}  # label -> (env name, reset)
         for name in args.envs:
-            builders[name] = lambda m, name=name: tljax_rollout(name, m, args, key)
+            for reset in args.reset:
+                label = name if len(args.reset) == 1 else f"{name}[{reset}]"
+                ours[label] = (name, reset)
+                builders[label] = lambda m, name=name, reset=reset: tljax_rollout(
+                    name, reset, m, args, key
+                )
         if "navix-Empty-8x8" in peers:
             builders["navix-Empty-8x8"] = lambda m: navix_rollout(m, args)
         if "xminigrid-Empty-8x8" in peers:
             builders["xminigrid-Empty-8x8"] = lambda m: xminigrid_rollout(m, args)
         compiled, compile_s = {}, {}
+        obs_bytes = {
+            label: observation_bytes(ours[label][0] if label in ours else label, key)
+            for label in builders
+        }
         for label, build in builders.items():
             fn = jax.jit(shard(build, n, args.devices))
             start = time.perf_counter()
@@ -230,18 +266,20 @@ def main() -> int:
                 "n": n,
                 "steps": args.steps,
                 "devices": args.devices,
-                "reset": args.reset if label in args.envs else "peer",
+                "reset": ours[label][1] if label in ours else "peer",
                 "consume": args.consume,
                 "steps_per_s": round(rates[label]),
+                "obs_bytes": obs_bytes[label],
+                "obs_bytes_per_s": round(rates[label] * obs_bytes[label]),
                 "median_s": round(median, 4),
                 "runs_s": [round(r, 4) for r in runs[label]],
                 "compile_s": round(compile_s[label], 3),
             }
             print(json.dumps(record), flush=True)
         ratios = {"n": n, "devices": args.devices}
-        for name in args.envs:
+        for label in ours:
             for peer in peers:
-                ratios[f"{name}/{peer}"] = round(rates[name] / rates[peer], 3)
+                ratios[f"{label}/{peer}"] = round(rates[label] / rates[peer], 3)
         if peers:
             print(json.dumps({"ratios": ratios}), flush=True)
     return 0

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from tljax.envs import bitboard
 from tljax.envs.grid import (
     absolute,
     centre_plane,
@@ -312,6 +313,8 @@ def letter_layout_valid(layout: LetterLayout) -> jax.Array:
 
     Reachable means along 4-neighbour moves on the wrapping map through letter-free cells, the
     last cell of the path excepted. The start must also be letter-free and outside the region.
+    Maps up to 32 columns wide are filled as bit rows (:mod:`tljax.envs.bitboard`), wider ones
+    as boolean grids; both give the same answer.
     """
     height, width = layout.letters.shape
     free = layout.letters == EMPTY
@@ -320,13 +323,22 @@ def letter_layout_valid(layout: LetterLayout) -> jax.Array:
         .at[layout.agent_start[0], layout.agent_start[1]]
         .set(True)
     )
-    reached = flood_fill(start, free)
-    touched = reached | neighbours_any(reached)
-    letters_ok = jnp.all(free | touched)
-    region_ok = jnp.all(~layout.reward_region | reached)
-    start_ok = free[layout.agent_start[0], layout.agent_start[1]] & ~layout.reward_region[
-        layout.agent_start[0], layout.agent_start[1]
-    ]
+    start_ok = (
+        free[layout.agent_start[0], layout.agent_start[1]]
+        & ~layout.reward_region[layout.agent_start[0], layout.agent_start[1]]
+    )
+    if width > bitboard.MAX_WIDTH:
+        reached = flood_fill(start, free)
+        touched = reached | neighbours_any(reached)
+        letters_ok = jnp.all(free | touched)
+        region_ok = jnp.all(~layout.reward_region | reached)
+        return letters_ok & region_ok & start_ok
+    free_bits = bitboard.to_bits(free)
+    reached = bitboard.flood_fill_bits(bitboard.to_bits(start), free_bits, width)
+    touched = reached | bitboard.neighbours_any_bits(reached, width)
+    full = jnp.uint32((1 << width) - 1)
+    letters_ok = jnp.all((~free_bits & ~touched & full) == 0)
+    region_ok = jnp.all((bitboard.to_bits(layout.reward_region) & ~reached) == 0)
     return letters_ok & region_ok & start_ok
 
 

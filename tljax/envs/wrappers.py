@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from tljax.envs.masked_reset import masked_reset
 from tljax.envs.types import Environment, Wrapper
 from tljax.logic import MTA, PAD, TaskState, encode, progress, sample_task, satisfied
 
@@ -32,19 +33,34 @@ class AutoResetWrapper(Wrapper):
     reset), for bootstrapping a truncated step. ``reward``, ``terminated`` and ``truncated`` are
     those of the finished step.
 
-    Cost: under ``vmap`` both the reset and the step are computed for every env (a ``select``),
-    so make the reset cheap with a layout pool (``make_layout_pool``): the reset is then a gather.
-    With ``use_cond=True`` the reset runs under ``lax.cond``, which skips it when not done if the
-    wrapper is not vmapped (e.g. under ``lax.map`` or at N=1); under vmap it is a select again.
+    Cost of the reset under ``vmap``, by ``reset``:
+
+    * ``"masked"`` (default): only the envs that are done are reset (:mod:`masked_reset`), so
+      sampling fresh layouts costs in proportion to the episodes that end. Unbatched it is a
+      ``lax.cond``.
+    * ``"select"``: the reset is computed for every env and selected, the plain reading; cheap
+      only when the reset is (a layout pool from ``make_layout_pool`` makes it a gather).
+    * ``"cond"``: ``lax.cond``; under ``vmap`` this is a select again.
+
+    All three give the same states for the same keys.
 
     Args:
         env: the env to wrap.
-        use_cond: use ``lax.cond`` rather than computing the reset and selecting.
+        reset: ``"masked"``, ``"select"`` or ``"cond"``.
+        use_cond: shorthand for ``reset="cond"``.
+
+    Raises:
+        ValueError: an unknown ``reset``.
     """
 
-    def __init__(self, env: Environment, use_cond: bool = False):
+    RESETS = ("masked", "select", "cond")
+
+    def __init__(self, env: Environment, reset: str = "masked", use_cond: bool = False):
+        if reset not in self.RESETS:
+            raise ValueError(f"reset must be one of {self.RESETS}, got {reset!r}")
         super().__init__(env)
-        self.use_cond = use_cond
+        self.reset_mode = "cond" if use_cond else reset
+        self._masked_reset = masked_reset(env.reset_state)
 
     def step_state(self, key, state, action, params):
         if self.env.step_uses_key:
@@ -55,7 +71,9 @@ class AutoResetWrapper(Wrapper):
             key_step, state, action, params
         )
         done = terminated | truncated
-        if self.use_cond:
+        if self.reset_mode == "masked":
+            state = self._masked_reset(done, key_reset, params, stepped)
+        elif self.reset_mode == "cond":
             state = jax.lax.cond(
                 done, lambda: self.env.reset_state(key_reset, params), lambda: stepped
             )

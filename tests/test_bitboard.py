@@ -1,0 +1,60 @@
+"""Bit-row flood fill equals the boolean one; the Letter validity test keeps its answers."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tljax.envs import LetterEnv, bitboard, letter_layout_valid
+from tljax.envs.grid import flood_fill, neighbours_any
+from tljax.envs.letter import EMPTY
+
+
+def from_bits(rows: jax.Array, width: int) -> np.ndarray:
+    rows = np.asarray(rows, np.uint64)
+    return ((rows[:, None] >> np.arange(width, dtype=np.uint64)) & 1).astype(bool)
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (7, 7), (5, 12), (4, 32)])
+def test_bit_rows_fill_like_the_boolean_grid(shape):
+    height, width = shape
+    rng = np.random.default_rng(height * 100 + width)
+    for _ in range(20):
+        passable = jnp.asarray(rng.random(shape) < 0.6)
+        start = jnp.zeros(shape, bool).at[rng.integers(height), rng.integers(width)].set(True)
+        expected = flood_fill(start, passable)
+        got = bitboard.flood_fill_bits(bitboard.to_bits(start), bitboard.to_bits(passable), width)
+        np.testing.assert_array_equal(from_bits(got, width), np.asarray(expected))
+        np.testing.assert_array_equal(
+            from_bits(bitboard.neighbours_any_bits(bitboard.to_bits(passable), width), width),
+            np.asarray(neighbours_any(passable)),
+        )
+
+
+def test_too_wide_for_bit_rows_is_a_value_error():
+    with pytest.raises(ValueError, match="width=33"):
+        bitboard.to_bits(jnp.zeros((2, 33), bool))
+
+
+def boolean_validity(layout):
+    """The Letter validity test on boolean grids (the reference the bit rows must match)."""
+    free = layout.letters == EMPTY
+    row, col = layout.agent_start[0], layout.agent_start[1]
+    start = jnp.zeros(free.shape, bool).at[row, col].set(True)
+    reached = flood_fill(start, free)
+    letters_ok = jnp.all(free | reached | neighbours_any(reached))
+    region_ok = jnp.all(~layout.reward_region | reached)
+    return letters_ok & region_ok & free[row, col] & ~layout.reward_region[row, col]
+
+
+@pytest.mark.parametrize("sizes", [(7, 7, 8, 16), (9, 13, 8, 40), (5, 33, 4, 40)])
+def test_letter_validity_unchanged_on_raw_draws(sizes):
+    env = LetterEnv(*sizes)
+    keys = jax.random.split(jax.random.key(0), 512)
+    layouts, valid = jax.jit(jax.vmap(env._draw_layout))(keys)
+    expected = jax.jit(jax.vmap(boolean_validity))(layouts)
+    np.testing.assert_array_equal(np.asarray(valid), np.asarray(expected))
+    assert 0 < int(expected.sum()) < 512  # both answers occur
+    np.testing.assert_array_equal(
+        np.asarray(jax.vmap(letter_layout_valid)(layouts)), np.asarray(expected)
+    )
