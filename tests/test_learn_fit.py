@@ -149,7 +149,7 @@ def test_dense_and_sparse_training_agree(monkeypatch):
 
 
 def test_grow_adds_a_missed_path_and_respects_trusted_labels():
-    from tljax.learn.fit import _grow
+    from tljax.learn.search import grow as _grow
 
     # Columns: 0 = "a" (held by negatives too), 1 = "bc" (positives 1 and 2 only).
     values = np.asarray([[1, 0], [1, 1], [0, 1], [1, 0]], bool)
@@ -164,7 +164,7 @@ def test_grow_adds_a_missed_path_and_respects_trusted_labels():
 
 @pytest.mark.parametrize("clean", [True, False])
 def test_swap_replaces_a_near_miss_path(clean):
-    from tljax.learn.fit import _swap
+    from tljax.learn.search import swap as _swap
 
     # Columns: 0 = "a" (every negative holds it), 1 = "dbce" (a near miss: two positives and a
     # negative), 2 = "bcbe" (the target's: positives 0-3), 3 = "bcbef" (also positive 4, but
@@ -219,7 +219,7 @@ def test_mdl_error_cost_and_error_cost_validation():
 
 
 def test_grow_adds_a_path_on_an_exact_cost_tie_only_with_the_tie_rule():
-    from tljax.learn.fit import _grow
+    from tljax.learn.search import grow as _grow
 
     # Column 1 (length 4) fixes exactly 2 missed positives: gain 2 = 0.5 * 4, a tie.
     values = np.asarray([[1, 0], [0, 1], [0, 1], [0, 0], [1, 0]], bool)
@@ -233,7 +233,7 @@ def test_grow_adds_a_path_on_an_exact_cost_tie_only_with_the_tie_rule():
 
 
 def test_noisy_prune_by_cost_and_its_tie_rule():
-    from tljax.learn.fit import _prune
+    from tljax.learn.search import prune as _prune
 
     # Column 0 = "a" covers positives 0-3; column 1 (length 4) alone covers positive 4;
     # column 2 (length 4) alone covers positives 5 and 6; trace 7 is a negative.
@@ -255,7 +255,7 @@ def test_noisy_prune_by_cost_and_its_tie_rule():
 
 
 def test_swap_prefers_fewer_errors_among_equal_cost_swaps():
-    from tljax.learn.fit import _swap
+    from tljax.learn.search import swap as _swap
 
     # Positives 0-4, negatives 5-7. Chosen column 0 (length 4) covers positives 0, 1 and
     # negative 5: 4 errors, cost 4 + 0.5 * 4 = 6. Column 1 (length 2) covers positives 0, 1:
@@ -308,7 +308,7 @@ def test_tlnn_breaks_an_exact_noisy_cost_tie_towards_fewer_errors():
 
 
 def test_noisy_swap_may_lengthen_a_path_when_that_pays():
-    from tljax.learn.fit import _swap
+    from tljax.learn.search import swap as _swap
 
     # Positives 0-4, negatives 5-7. Chosen column 0 (length 3, like "dfe") covers positives
     # 0-2 and negative 5: 3 errors, cost 3 + 0.5 * 3 = 4.5. Column 1 (length 4, like "dffe")

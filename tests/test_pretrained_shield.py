@@ -29,7 +29,7 @@ def test_committed_letter_shield_solves_unseen_level3_tasks():
 
 
 def test_committed_maze_shield_solves_unseen_level1_tasks():
-    # A moving average of the weights saved without a train state (experiments/final_eval.py
+    # A moving average of the weights saved without a train state (python -m tljax final-eval
     # --params ema --save). 64 episodes: it measured 0.974 at level 1 over 2000 (results.json),
     # so under 0.85 means the network code no longer matches the committed parameters.
     result = evaluate_checkpoint(str(MAZE), env=None, level=1, episodes=64, seed=11)

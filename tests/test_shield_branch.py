@@ -3,6 +3,8 @@ run is a fixture of conftest.py): ``init_from``, the moving average of the weigh
 and the mixed-phase learning rate and its schedule. Apart from test_shield_train.py, so that the
 two files' compiles run side by side under ``pytest -n 2 --dist loadfile``."""
 
+import json
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -119,11 +121,9 @@ def test_the_curriculum_can_be_promoted_on_the_weight_average(trained):
         TINY.replace(ema_tau=0.1, promote_on="average")
 
 
-def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, monkeypatch):
+def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, capsys):
     """A branch that sets ``ema_tau`` starts the average at the source's online params; its
     checkpoints' params item and final figures are the average's, the online ones beside."""
-    from experiment_scripts import load
-
     from tljax.agents.runner import pretrain
 
     states, _ = trained
@@ -147,17 +147,26 @@ def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, monkeypa
     with pytest.raises(ValueError, match="ema_tau"):
         pretrain(TINY, str(tmp_path / "ema"), resume=True, progress=False)
 
-    # experiments/final_eval.py exports the online params of such a run as a shield of its own.
-    final_eval = load("final_eval")
-    argv = ["final_eval", str(tmp_path / "ema"), "--episodes", "16", "--params", "online"]
-    monkeypatch.setattr("sys.argv", [*argv, "--save", str(tmp_path / "online")])
-    final_eval.main()
+    # `final-eval --save` exports the online params of such a run as a shield of its own.
+    from tljax.__main__ import main
+
+    argv = ["final-eval", str(tmp_path / "ema"), "--episodes", "16", "--params", "online"]
+    assert main([*argv, "--save", str(tmp_path / "online")]) == 0
     online, meta = checkpoint.restore_params(str(tmp_path / "online" / "checkpoints"))
     chex.assert_trees_all_equal(online, jax.tree.map(np.asarray, state.params))
     assert meta["params_of"] == {"run_dir": "ema", "params": "online"} and meta["iteration"] == 400
-    monkeypatch.setattr("sys.argv", ["final_eval", str(source), "--params", "ema"])
-    with pytest.raises(ValueError, match="keeps no average"):
-        final_eval.main()
+    assert main(["final-eval", str(source), "--params", "ema"]) == 2
+    assert "keeps no average" in capsys.readouterr().err
+    # `average-shields` averages the run's exported average with those online params.
+    runs = [str(tmp_path / "ema"), str(tmp_path / "online")]
+    soup_dir = tmp_path / "soup"
+    assert main(["average-shields", *runs, "--episodes", "16", "--save", str(soup_dir)]) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [i["run_dir"] for i in line["ingredients"]] == ["ema", "online"]
+    assert json.loads((soup_dir / "results.json").read_text()) == line
+    soup, _ = checkpoint.restore_params(str(soup_dir / "checkpoints"))
+    expected = jax.tree.map(lambda a, b: (a + b) / 2, shield, online)
+    chex.assert_trees_all_close(soup, expected, rtol=1e-6)
 
 
 def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):

@@ -243,7 +243,7 @@ def test_config_diff_reads_a_missing_field_as_its_default():
     """A checkpoint saved before a field existed matches a config that leaves the field at its
     default, and differs from one that does not (the Maze default's ``mixed_learning_rate``)."""
     from tljax.agents.config import default_config
-    from tljax.agents.runner import _config_diff
+    from tljax.agents.provenance import config_diff as _config_diff
 
     for config in (TINY, default_config("Maze-11x11")):
         saved = config.to_dict()

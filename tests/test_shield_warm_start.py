@@ -27,7 +27,8 @@ def test_a_state_exported_without_its_replay_carries_a_run_on(trained, tmp_path)
     restores the rest, refills an empty replay for ``buffer_capacity / num_envs`` iterations
     without an update, then trains; the branch resumes exactly, mid-refill too. The export
     cannot be resumed itself, and its replay's capacity may change."""
-    from tljax.agents.runner import CSV_FIELDS, _branch, export_state, pretrain
+    from tljax.agents.provenance import branch_state as _branch
+    from tljax.agents.runner import CSV_FIELDS, export_state, pretrain
 
     states, _ = trained
     at = states[2]  # iteration 100, learning
@@ -103,11 +104,12 @@ def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
     shield's params, at the shield's level (capped at the config's last). Until
     ``learning_starts`` nothing trains them, so the run's final evaluation is the shield's own;
     ``resume`` then trains on and keeps the record. Params of another shape are refused."""
-    from tljax.agents.runner import _warm_start, final_evaluation, pretrain
+    from tljax.agents.provenance import warm_start as _warm_start
+    from tljax.agents.runner import final_evaluation, pretrain
 
     states, _ = trained
     shield = states[-1].params
-    source = tmp_path / "shield"  # a shield without a train state, as final_eval.py --save
+    source = tmp_path / "shield"  # a shield without a train state, as final-eval --save
     checkpoint.save_params(str(source / "checkpoints"), shield,
                            {"config": TINY.to_dict(), "level": 2}, 400)  # fmt: skip
     config = TINY.replace(ema_tau=0.1, seed=3)

@@ -1,15 +1,13 @@
-"""A shield saved without a train state, and the parameter average of experiments/weight_average."""
+"""A shield saved without a train state, and the parameter average of ``average-shields``."""
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from experiment_scripts import load
 
 from tljax.agents import checkpoint
-
-weight_average = load("weight_average")
+from tljax.agents.shield_tools import average_params
 
 
 def _tree(scale: float) -> dict:
@@ -17,7 +15,7 @@ def _tree(scale: float) -> dict:
 
 
 def test_average_is_the_leafwise_mean():
-    mean = weight_average.average([_tree(1.0), _tree(2.0), _tree(6.0)])
+    mean = average_params([_tree(1.0), _tree(2.0), _tree(6.0)])
     np.testing.assert_allclose(mean["dense"]["kernel"], 3.0 * np.arange(6.0).reshape(2, 3))
     np.testing.assert_allclose(mean["dense"]["bias"], np.full(3, 3.0))
 
@@ -25,9 +23,9 @@ def test_average_is_the_leafwise_mean():
 def test_average_refuses_other_shapes_or_structures():
     other_shape = {"dense": {"kernel": jnp.zeros((3, 2)), "bias": jnp.zeros(3)}}
     with pytest.raises(ValueError, match="structure or shape"):
-        weight_average.average([_tree(1.0), other_shape])
+        average_params([_tree(1.0), other_shape])
     with pytest.raises(ValueError, match="structure or shape"):
-        weight_average.average([_tree(1.0), {"dense": {"kernel": jnp.zeros((2, 3))}}])
+        average_params([_tree(1.0), {"dense": {"kernel": jnp.zeros((2, 3))}}])
 
 
 def test_saved_params_restore_without_a_state(tmp_path):

@@ -1,4 +1,6 @@
-"""Command line: ``python -m tljax {learn,pretrain,evaluate-shield,export-state,online} ...``.
+"""Command line: ``python -m tljax COMMAND ...`` (learn, pretrain, evaluate-shield, ..., online).
+
+The commands: learn, pretrain, evaluate-shield, export-state, final-eval, average-shields, online.
 
 Each subcommand lives with the part of tljax it drives; this module only dispatches.
 """
@@ -13,7 +15,7 @@ import sys
 # subcommands with ``set_defaults(func=run)``, where ``run(args) -> int``.
 SUBCOMMAND_MODULES = (
     ("tljax.learn.cli", "learn"),
-    ("tljax.agents.cli", "pretrain, evaluate-shield, export-state"),
+    ("tljax.agents.cli", "pretrain, evaluate-shield, export-state, final-eval, average-shields"),
     ("tljax.agents.online_cli", "online"),
 )
 

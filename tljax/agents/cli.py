@@ -1,4 +1,5 @@
-"""Subcommands ``pretrain``, ``evaluate-shield`` and ``export-state`` of ``python -m tljax``.
+"""Subcommands ``pretrain``, ``evaluate-shield``, ``export-state``, ``final-eval`` and
+``average-shields`` of ``python -m tljax``.
 
 ``python -m tljax pretrain`` trains the Letter shield with the embedded default config
 (:func:`tljax.agents.config.default_config`), saving orbax checkpoints, ``log.csv`` and
@@ -9,7 +10,9 @@ under the saved run's policy (blocked actions masked where its config has ``mask
 the line says which). ``--checkpoint DIR DIR ...`` scores shields of one shape together, acting
 on the mean of their Q-values (an output ensemble). ``python -m tljax export-state --checkpoint
 RUN_DIR --out DIR`` writes the run's newest train state without its replay buffer (a Maze run's
-11 MB become 4-5 MB), which ``pretrain --init-from DIR`` continues elsewhere.
+11 MB become 4-5 MB), which ``pretrain --init-from DIR`` continues elsewhere. ``final-eval`` and
+``average-shields`` re-score a run's checkpoint or the weight average of several runs, and can
+save either as a shield (:mod:`tljax.agents.shield_tools`).
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ def _target(text: str) -> float | str:
 
 
 def register(subparsers) -> None:
-    """Adds ``pretrain``, ``evaluate-shield`` and ``export-state`` to an argparse subparsers."""
+    """Adds ``pretrain``, ``evaluate-shield``, ``export-state``, ``final-eval`` and
+    ``average-shields`` to an argparse subparsers."""
     p = subparsers.add_parser("pretrain", help="pre-train the shield (DQN + temporal-logic HER)")
     p.add_argument("--env", default=None,
                    help="Letter-7x7 (default), Maze-11x11, ...; overrides the config file's")
@@ -89,6 +93,26 @@ def register(subparsers) -> None:
     x.add_argument("--out", required=True, metavar="DIR",
                    help="new dir for the state (pretrain --init-from DIR continues the run)")
     x.set_defaults(func=run_export)
+
+    f = subparsers.add_parser(
+        "final-eval", help="a run's final evaluation on its newest checkpoint (any params)"
+    )
+    f.add_argument("run_dir", help="a pretrain --out dir")
+    f.add_argument("--episodes", type=int, default=500)
+    f.add_argument("--params", choices=("online", "target", "ema"), default="online",
+                   help="which parameters to score (ema: the weight average)")
+    f.add_argument("--save", default=None, metavar="DIR", help="write them as a shield here")
+    f.set_defaults(func=run_final_eval)
+
+    a = subparsers.add_parser(
+        "average-shields", help="the weight average of runs of one network shape, scored"
+    )
+    a.add_argument("run_dirs", nargs="+", help="pretrain --out dirs of one network shape")
+    a.add_argument("--episodes", type=int, default=2000)
+    a.add_argument("--seed", type=int, default=None, help="default: the first run's seed")
+    a.add_argument("--save", default=None, metavar="DIR",
+                   help="write the average as a shield here (and the line as results.json)")
+    a.set_defaults(func=run_average)
 
 
 def build_config(args: argparse.Namespace) -> PretrainConfig:
@@ -280,4 +304,34 @@ def run_export(args: argparse.Namespace) -> int:
         print(f"export-state: {error}", file=sys.stderr)
         return 2
     print(json.dumps(result))
+    return 0
+
+
+def run_final_eval(args: argparse.Namespace) -> int:
+    """Runs ``final-eval``; prints one JSON line."""
+    from tljax.agents.shield_tools import final_eval
+
+    try:
+        result = final_eval(args.run_dir, args.episodes, args.params, args.save)
+    except ValueError as error:
+        print(f"final-eval: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
+def run_average(args: argparse.Namespace) -> int:
+    """Runs ``average-shields``; prints one JSON line (also ``--save``'s ``results.json``)."""
+    from tljax.agents.shield_tools import average_shields
+
+    try:
+        result = average_shields(args.run_dirs, args.episodes, args.seed, args.save)
+    except ValueError as error:
+        print(f"average-shields: {error}", file=sys.stderr)
+        return 2
+    line = json.dumps(result)
+    if args.save is not None:
+        with open(os.path.join(args.save, "results.json"), "w") as f:
+            f.write(line + "\n")
+    print(line)
     return 0

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import shutil
 import sys
@@ -23,72 +22,27 @@ import numpy as np
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
-from tljax.agents.pretrain import Trainer, TrainState, make_train, shield_params
+from tljax.agents.evaluation import evaluate_levels, final_evaluation
+from tljax.agents.pretrain import make_train, shield_params
+from tljax.agents.provenance import (
+    HOST_ONLY_FIELDS,
+    branch_state,
+    config_diff,
+    export_state,
+    warm_start,
+)
+from tljax.agents.run_log import CSV_FIELDS, trim_log
 
-CSV_FIELDS = (
-    "iteration", "env_steps", "updates", "wall_s", "level", "loss", "train_success",
-    "eval_success", "eval_level", "epsilon", "q_mean", "env_steps_per_s", "updates_per_s",
-    "ema_eval_success",
-)  # fmt: skip
-
-
-# Fields that only steer the host loop: a resumed run may change them freely.
-HOST_ONLY_FIELDS = (
-    "total_iterations", "chunk_iterations", "minutes", "target_success", "target_window",
-)  # fmt: skip
-
-
-def evaluate_levels(
-    trainer: Trainer,
-    params: Any,
-    key: jax.Array,
-    levels: tuple[int, ...],
-    episodes: int,
-    max_num_paths: int | None = None,
-    epsilon: float = 0.0,
-) -> dict[int, float]:
-    """Greedy (or epsilon-greedy) success rate per level on fresh layouts and fresh random tasks.
-
-    Args:
-        trainer: from ``make_train``.
-        params: network parameters.
-        key: PRNG key (each level gets ``fold_in(key, level)``).
-        levels: levels to evaluate.
-        episodes: episodes per level (static; one compile for all levels).
-        max_num_paths: most paths per test task (default: the training range).
-        epsilon: share of random actions; 0 (default) is greedy.
-
-    Returns:
-        ``{level: success_rate}``.
-    """
-    fn = jax.jit(trainer.evaluate, static_argnums=(3, 4))
-    return {
-        int(level): float(
-            fn(params, jax.random.fold_in(key, level), jnp.int32(level), episodes, max_num_paths,
-               jnp.float32(epsilon))  # fmt: skip
-        )
-        for level in levels
-    }
-
-
-def final_evaluation(trainer: Trainer, params: Any, episodes: int) -> dict[str, dict[str, float]]:
-    """A run's final evaluation: greedy held-out success at levels ``1..top_level``, on tasks of
-    the training range of paths and on single-path tasks, with a fixed key derived from the seed
-    (so every checkpoint of a seed is scored on the same episodes).
-
-    Returns:
-        ``{"success_per_level": {"1": rate, ...}, "success_per_level_single_path": {...}}``.
-    """
-    config = trainer.config
-    levels = tuple(range(1, config.top_level + 1))
-    key = jax.random.fold_in(jax.random.key(config.seed), 0xE7A1)
-    success = evaluate_levels(trainer, params, key, levels, episodes)
-    single = evaluate_levels(trainer, params, key, levels, episodes, 1)
-    return {
-        "success_per_level": {str(lv): round(s, 4) for lv, s in success.items()},
-        "success_per_level_single_path": {str(lv): round(s, 4) for lv, s in single.items()},
-    }
-
+__all__ = [  # the evaluation and provenance helpers are re-exported for callers of the runner
+    "CSV_FIELDS",
+    "HOST_ONLY_FIELDS",
+    "evaluate_levels",
+    "export_state",
+    "final_evaluation",
+    "pretrain",
+    "target_reached",
+    "target_scores",
+]
 
 def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainConfig) -> dict:
     m = jax.tree.map(np.asarray, metrics)
@@ -115,160 +69,6 @@ def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainC
     }
 
 
-def _config_diff(config: PretrainConfig, meta: dict[str, Any]) -> list[str]:
-    """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's.
-
-    A field missing from the saved config is compared as its dataclass default: the run predates
-    the field, and fields are added with defaults that keep the old behaviour (but a default
-    config may set them otherwise, e.g. the Maze ``mixed_learning_rate``, and then differs).
-    """
-    saved = {**PretrainConfig().to_dict(), **meta.get("config", {})}
-    return sorted(
-        k for k, v in config.to_dict().items() if k not in HOST_ONLY_FIELDS and saved[k] != v
-    )
-
-
-def _with_average(state: TrainState, config: PretrainConfig) -> TrainState:
-    """``state`` keeping a weight average iff ``config.ema_tau`` does: a branch that starts one
-    starts it at the online params; one that stops it drops it."""
-    if config.ema_tau is None:
-        return state.replace(ema_params=None)
-    if state.ema_params is None:
-        return state.replace(ema_params=jax.tree.map(jnp.copy, state.params))
-    return state
-
-
-def _same_layout(tree: Any, template: Any) -> bool:
-    """Whether ``tree`` has ``template``'s structure and every leaf its shape and dtype (arrays
-    or ``jax.ShapeDtypeStruct``)."""
-    return jax.tree.structure(tree) == jax.tree.structure(template) and all(
-        (a.shape, a.dtype) == (b.shape, b.dtype)
-        for a, b in zip(jax.tree.leaves(tree), jax.tree.leaves(template), strict=True)
-    )
-
-
-def _branch(config: PretrainConfig, template: Any, source: str) -> tuple[Any, dict[str, Any]]:
-    """The newest train state of the run in ``source``, restored as ``template`` (the state of
-    ``config``), and a record of the branch point. The branch may start or stop the weight
-    average (``ema_tau``), see :func:`_with_average`. A state saved without its replay
-    (:func:`export_state`) gets an empty one, and the record a ``refill_until`` iteration:
-    :func:`pretrain` takes no update before it (``buffer_capacity / num_envs`` iterations, the
-    env steps that fill the buffer; the iterations act, store, relabel, evaluate and promote as
-    ever), so the first updates sample a replay as full as the source's was, of the restored
-    policy's own play.
-
-    Raises:
-        ValueError: ``source`` holds no checkpoint, or ``config`` changes the train state's
-            structure or shapes (then the state cannot carry over), naming the fields.
-    """
-    src_ckpt = os.path.join(source, "checkpoints")
-    if checkpoint.latest_step(src_ckpt) is None:
-        raise ValueError(f"--init-from: {source} holds no checkpoint")
-    meta = checkpoint.read_meta(src_ckpt)
-    changed = _config_diff(config, meta)
-    saved_template = jax.eval_shape(
-        make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
-    )
-    adapted = jax.eval_shape(lambda s: _with_average(s, config), saved_template)
-    compact = bool(meta.get("without_replay"))  # then the replay is new: any capacity will do
-
-    def layout(s: Any) -> Any:
-        return s.replace(replay=None) if compact else s
-
-    if not _same_layout(layout(adapted), layout(template)):
-        raise ValueError(
-            f"--init-from: field(s) {', '.join(changed)} change the train state's shapes, so "
-            f"the state of {source} cannot carry over"
-        )
-    state = checkpoint.restore_state(src_ckpt, saved_template, without_replay=True)
-    branch = {"dir": source, "iteration": int(state.iteration), "changed_fields": changed}
-    if compact:
-        empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), template.replay)
-        state = state.replace(replay=empty)
-        refill = math.ceil(config.buffer_capacity / config.num_envs)
-        branch["refill_until"] = branch["iteration"] + refill
-    return _with_average(state, config), branch
-
-
-def export_state(run_dir: str, out_dir: str) -> dict[str, Any]:
-    """Writes the newest train state of the run in ``run_dir`` to ``out_dir`` without its replay
-    buffer (``out_dir/checkpoints``, with the run's meta, and its ``log.csv`` up to that state):
-    a few MB that carry a run to another machine, where ``pretrain --init-from out_dir``
-    continues it (see :func:`_branch`; not bit-exact, as the replay is refilled).
-
-    Returns:
-        ``{"dir", "iteration", "bytes"}`` of what was written.
-
-    Raises:
-        ValueError: ``run_dir`` holds no checkpoint, its newest one has no replay to drop, or
-            ``out_dir`` already holds a checkpoint.
-    """
-    src_ckpt = os.path.join(run_dir, "checkpoints")
-    if checkpoint.latest_step(src_ckpt) is None:
-        raise ValueError(f"export-state: {run_dir} holds no checkpoint")
-    out_ckpt = os.path.join(out_dir, "checkpoints")
-    if checkpoint.latest_step(out_ckpt) is not None:
-        raise ValueError(f"export-state: {out_dir} already holds a checkpoint; pick another dir")
-    meta = checkpoint.read_meta(src_ckpt)
-    if meta.get("without_replay"):
-        raise ValueError(f"export-state: {run_dir} was already saved without its replay")
-    config = PretrainConfig.from_dict(meta["config"])
-    template = jax.eval_shape(make_train(config).init, jax.random.key(0))
-    state = checkpoint.restore_state(src_ckpt, template)
-    meta.pop("iteration")
-    checkpoint.save(out_ckpt, state, meta, replay=False)
-    if os.path.exists(os.path.join(run_dir, "log.csv")):
-        shutil.copyfile(os.path.join(run_dir, "log.csv"), os.path.join(out_dir, "log.csv"))
-        _trim_log(os.path.join(out_dir, "log.csv"), int(state.iteration))
-    written = sum(
-        os.path.getsize(os.path.join(root, name))
-        for root, _, names in os.walk(out_dir)
-        for name in names
-    )
-    return {"dir": out_dir, "iteration": int(state.iteration), "bytes": written}
-
-
-def _warm_start(trainer: Trainer, key: jax.Array, source: str) -> tuple[Any, dict[str, Any]]:
-    """A fresh train state of ``trainer.config`` (its seed's envs and keys, an empty replay, a
-    fresh optimiser, iteration 0) whose networks start at the shield saved in ``source``: the online
-    and target params, and the weight average where ``config.ema_tau`` keeps one, are its params,
-    and the curriculum starts at its saved level (at most the config's last one), the first
-    tasks included. ``source`` is a pretrain ``--out`` dir, its ``checkpoints/``, or a shield
-    without a train state (``pretrained/maze-shield``, ``experiments/final_eval.py --save``).
-    Returns the state and a record of the start.
-
-    Raises:
-        ValueError: ``source`` holds no checkpoint or one whose meta has no level, or its params
-            do not fit ``config``'s network (naming the config fields that differ from the
-            source's).
-    """
-    nested = os.path.join(source, "checkpoints")
-    directory = nested if os.path.isdir(nested) else source
-    if checkpoint.latest_step(directory) is None:
-        raise ValueError(f"--init-params: {source} holds no checkpoint")
-    params, meta = checkpoint.restore_params(directory)
-    if not isinstance(meta.get("level"), int):
-        raise ValueError(f"--init-params: the meta of {source} names no curriculum level")
-    config = trainer.config
-    top = config.top_level + (1 if config.mixed_phase else 0)
-    level = min(int(meta["level"]), top)
-    state = jax.jit(trainer.init)(key, jnp.int32(level))
-    changed = _config_diff(config, meta)
-    if not _same_layout(params, state.params):
-        raise ValueError(
-            f"--init-params: the params in {source} do not fit this config's network (fields "
-            f"that differ from theirs: {', '.join(changed) or 'none'})"
-        )
-    state = state.replace(
-        params=params,
-        target_params=jax.tree.map(jnp.copy, params),
-        ema_params=None if config.ema_tau is None else jax.tree.map(jnp.copy, params),
-    )
-    start = {"dir": source, "iteration": int(meta["iteration"]), "level": level,
-             "changed_fields": changed}  # fmt: skip
-    return state, start
-
-
 def target_scores(rows: list[dict], config: PretrainConfig) -> list[float]:
     """The logged in-loop evaluations the early stop judges: those at the top level in the mixed
     phase (the average's when it promotes the curriculum), in log order.
@@ -291,18 +91,6 @@ def target_reached(scores: list[float], config: PretrainConfig) -> bool:
     if config.target_success is None or len(scores) < config.target_window:
         return False
     return float(np.mean(scores[-config.target_window :])) >= config.target_success
-
-
-def _trim_log(log_path: str, iteration: int) -> float:
-    """Drops the log rows after ``iteration`` (chunks that ran after the newest checkpoint was
-    written, e.g. before a crash) and returns the training wall-clock of the last row kept."""
-    with open(log_path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
-    with open(log_path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    return float(rows[-1]["wall_s"]) if rows else 0.0
 
 
 def pretrain(
@@ -336,11 +124,12 @@ def pretrain(
             ``results.json`` and the checkpoints record ``init_from``. Once ``out_dir`` holds
             checkpoints, ``resume`` continues the branch and ``init_from`` is not read again.
             A state saved without its replay (:func:`export_state`) starts with an empty one
-            and takes no update until ``init_from["refill_until"]`` (see :func:`_branch`), which
-            ``resume`` keeps.
+            and takes no update until ``init_from["refill_until"]`` (see
+            :func:`~tljax.agents.provenance.branch_state`), which ``resume`` keeps.
         init_params: a fresh run whose networks start at the shield saved in this dir, which
-            needs no train state (a warm start, see :func:`_warm_start`): everything else starts
-            afresh from ``config``, the iteration counter, ``learning_starts`` and the epsilon
+            needs no train state (a warm start, see
+            :func:`~tljax.agents.provenance.warm_start`): everything else starts afresh from
+            ``config``, the iteration counter, ``learning_starts`` and the epsilon
             schedule included, at the shield's curriculum level. ``results.json`` and the
             checkpoints record ``init_params``; ``resume`` continues such a run like any other.
         progress: show a tqdm bar.
@@ -376,7 +165,7 @@ def pretrain(
 
         def restore(step: int) -> tuple[dict, Any]:
             meta = checkpoint.read_meta(ckpt_dir, step)
-            diff = _config_diff(config, meta)
+            diff = config_diff(config, meta)
             if diff:
                 raise ValueError(
                     f"--resume: checkpoint config differs in field(s) {', '.join(diff)}"
@@ -389,9 +178,9 @@ def pretrain(
                   f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
         origin = {k: meta[k] for k in ("init_from", "init_params") if k in meta}
     elif init_from is not None:
-        state, origin["init_from"] = _branch(config, template, init_from)
+        state, origin["init_from"] = branch_state(config, template, init_from)
     elif init_params is not None:
-        state, origin["init_params"] = _warm_start(trainer, key, init_params)
+        state, origin["init_params"] = warm_start(trainer, key, init_params)
     else:
         state = jax.jit(trainer.init)(key)
     os.makedirs(out_dir, exist_ok=True)
@@ -399,7 +188,7 @@ def pretrain(
     if branched and os.path.exists(os.path.join(init_from, "log.csv")):
         shutil.copyfile(os.path.join(init_from, "log.csv"), log_path)
     new_log = not ((resuming or branched) and os.path.exists(log_path))
-    wall_before = 0.0 if new_log else _trim_log(log_path, int(state.iteration))
+    wall_before = 0.0 if new_log else trim_log(log_path, int(state.iteration))
     k = config.chunk_iterations
     updates_from = jnp.int32(origin.get("init_from", {}).get("refill_until", 0))
     t0 = time.perf_counter()
