@@ -23,7 +23,14 @@ import os
 import sys
 from collections.abc import Sequence
 
-from tljax.agents.config import ABLATIONS, PretrainConfig, default_config, with_ablation
+from tljax.agents.config import (
+    ABLATIONS,
+    PretrainConfig,
+    default_config,
+    preset_names,
+    read_preset,
+    with_ablation,
+)
 
 _OFF = "none"
 
@@ -43,8 +50,14 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("pretrain", help="pre-train the shield (DQN + temporal-logic HER)")
     p.add_argument("--env", default=None,
                    help="Letter-7x7 (default), Maze-11x11, ...; overrides the config file's")
+    p.add_argument("--preset", metavar="NAME", default=None,
+                   help="start from a named complete config (see --list-presets) instead of the "
+                        "env's default; --config and the flags then change it")
+    p.add_argument("--list-presets", action="store_true",
+                   help="print the presets (name, env, what it is) and exit")
     p.add_argument("--config", metavar="FILE",
-                   help="JSON object of PretrainConfig fields over the env's default config")
+                   help="JSON object of PretrainConfig fields over the env's default config "
+                        "(or over --preset)")
     p.add_argument("--out", default=None, help="output dir (default runs/<letter|maze>-shield/)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
     start = p.add_mutually_exclusive_group()
@@ -116,14 +129,29 @@ def register(subparsers) -> None:
 
 
 def build_config(args: argparse.Namespace) -> PretrainConfig:
-    """The config that ``pretrain`` flags describe: the env's default config (``--env``, else the
-    file's ``env``, else Letter-7x7), then the config file's fields, then the ablation, then the
-    flag overrides. A file names only the fields it changes."""
+    """The config that ``pretrain`` flags describe: the preset (``--preset``) or the env's default
+    config (``--env``, else the file's ``env``, else Letter-7x7), then the config file's fields,
+    then the ablation, then the flag overrides. A file names only the fields it changes.
+
+    Raises:
+        ValueError: an unknown preset, an ``--env`` (or file ``env``) other than the preset's, or
+            a bad config field.
+    """
     values = PretrainConfig.read_json(args.config) if args.config else {}
-    env = args.env or values.get("env") or "Letter-7x7"
-    if not isinstance(env, str):
-        raise ValueError(f"config field 'env' must be an env name, got {env!r}")
-    config = PretrainConfig.from_dict({**default_config(env).to_dict(), **values, "env": env})
+    if args.preset is not None:
+        base = read_preset(args.preset)[0]
+        for source, env in (("--env", args.env), ("the config file's 'env'", values.get("env"))):
+            if env is not None and env != base.env:
+                raise ValueError(
+                    f"preset {args.preset!r} is for {base.env}; {source} asks for {env!r}"
+                )
+        env = base.env
+    else:
+        env = args.env or values.get("env") or "Letter-7x7"
+        if not isinstance(env, str):
+            raise ValueError(f"config field 'env' must be an env name, got {env!r}")
+        base = default_config(env)
+    config = PretrainConfig.from_dict({**base.to_dict(), **values, "env": env})
     config = with_ablation(config, args.ablation)
     overrides = {
         "minutes": args.minutes,
@@ -143,6 +171,11 @@ def run_pretrain(args: argparse.Namespace) -> int:
     """Runs ``pretrain``; prints the results JSON (one line) and a per-level table."""
     from tljax.agents.runner import pretrain
 
+    if args.list_presets:
+        for name in preset_names():
+            config, description = read_preset(name)
+            print(f"{name}  ({config.env})  {description}")
+        return 0
     try:
         config = build_config(args)
     except ValueError as error:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import re
 from typing import Any
@@ -356,26 +357,29 @@ def from_fields(cls: Any, values: dict[str, Any], what: str) -> Any:
     return cls(**values)
 
 
+def preset_names() -> tuple[str, ...]:
+    """The names of the config presets shipped in ``tljax/agents/presets`` (sorted)."""
+    folder = importlib.resources.files("tljax.agents") / "presets"
+    names = (entry.name for entry in folder.iterdir())
+    return tuple(sorted(name[: -len(".json")] for name in names if name.endswith(".json")))
+
+
+def read_preset(name: str) -> tuple[PretrainConfig, str]:
+    """``(config, description)`` of a named preset: a complete config in a JSON file, so that a
+    preset reruns the same way whatever the defaults become (``pretrain --preset NAME``).
+
+    Raises:
+        ValueError: an unknown name (listing the known ones).
+    """
+    if name not in preset_names():
+        raise ValueError(f"unknown preset {name!r}; known: {', '.join(preset_names())}")
+    text = (importlib.resources.files("tljax.agents") / "presets" / f"{name}.json").read_text()
+    record = json.loads(text)
+    return PretrainConfig.from_dict(record["config"]), record["description"]
+
+
 def default_config(env: str = "Letter-7x7") -> PretrainConfig:
-    """The embedded default config for an env name (Letter or Maze)."""
-    if env.startswith("Maze"):
-        # task_planes: early fusion doubled level-1 success per env step on the Maze (0.36 vs 0.17
-        # at 64k steps, 0.53 vs 0.30 at 350k; late fusion plateaued near 0.35). n_step=4 (with
-        # the one-step lower bound): level 1 passed at 2.51M env steps vs 3.06M with n_step=1
-        # (one seed each), 5% fewer env steps/s at conv_strides (2, 2) and 18% fewer at (1, 2)
-        # (its extra target pass runs the bigger CNN); plain 4- or 8-step returns were worse.
-        # conv_strides (1, 2): level 1 passed at 0.58-0.75M env steps (3 seeds) vs 2.51M with
-        # (2, 2) (one seed), at 2.5x the cost per env step; see docs/maze-notebook.md.
-        # mask_blocked_actions: level 1 passed at 0.34M env steps (seed 1) vs 0.69M without, and
-        # greedy failures were mostly standing still against a wall; see docs/maze-notebook.md.
-        # mixed_learning_rate: seed 1 entered the mixed phase at 251k iterations (8.0M env steps,
-        # 147 min) and then plateaued at 5e-4; at 302.5k iterations (9.68M) 5e-5 and 1e-4 gave
-        # 0.81 and 0.79 at level 5 against 0.69 (levels 1-3 over 0.9); see docs/maze-notebook.md.
-        return PretrainConfig(
-            env=env, max_episode_steps=128, epsilon_decay_iterations=40000, task_planes=4,
-            n_step=4, conv_strides=(1, 2), mask_blocked_actions=True, mixed_learning_rate=5e-5,
-            minutes=200.0, total_iterations=302_500,
-        )  # fmt: skip
-    # Letter: the committed run passed all five levels after 100 s and its last-4 in-loop mean at
-    # level 5 first reached 0.96 after 615 s (experiments/results/letter_pretrain/log.csv).
-    return PretrainConfig(env=env, target_success=0.96)
+    """The embedded default config for an env name: the ``maze`` preset for Maze envs (its env
+    set to ``env``), else the ``letter`` preset. Why each setting: docs/pretraining.md."""
+    preset = "maze" if env.startswith("Maze") else "letter"
+    return read_preset(preset)[0].replace(env=env)
