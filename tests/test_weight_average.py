@@ -41,3 +41,15 @@ def test_saved_params_restore_without_a_state(tmp_path):
     assert checkpoint.latest_step(str(tmp_path)) == 1234
     with pytest.raises(ValueError, match="unreadable or incomplete.*state"):
         checkpoint.restore_state(str(tmp_path), {"w": jnp.zeros(3)})
+
+
+def test_shield_tools_refuse_what_they_cannot_score(capsys):
+    """`average-shields` compares saved configs completed with the defaults (the Letter shield's
+    predates `mask_blocked_actions`) and refuses shields of different envs; `final-eval` needs a
+    train state, which a committed shield does not have."""
+    from tljax.__main__ import main
+
+    assert main(["average-shields", "pretrained/letter-shield", "pretrained/maze-shield"]) == 2
+    assert "config field 'env' = 'Maze-11x11' unlike the first run's" in capsys.readouterr().err
+    assert main(["final-eval", "pretrained/letter-shield"]) == 2
+    assert "without a train state" in capsys.readouterr().err

@@ -58,12 +58,18 @@ def final_eval(
 
     Raises:
         ValueError: an unknown ``params``, ``ema`` for a run without an average, no checkpoint
-            in ``run_dir``, or a ``save`` dir that already holds one.
+            in ``run_dir`` or one without a train state, or a ``save`` dir that already holds
+            one.
     """
     if params not in PARAMS_KINDS:
         raise ValueError(f"params must be one of {PARAMS_KINDS}, got {params!r}")
     directory = os.path.join(run_dir, "checkpoints")
     _, meta = checkpoint.restore_params(directory)
+    if not os.path.isdir(os.path.join(directory, str(meta["iteration"]), "state")):
+        raise ValueError(
+            f"{run_dir} holds a shield without a train state; final-eval reads a pretrain --out "
+            "dir (evaluate-shield scores a shield)"
+        )
     config = PretrainConfig.from_dict(meta["config"])
     trainer = make_train(config)
     state = checkpoint.restore_state(
@@ -111,12 +117,18 @@ def average_shields(
     if not run_dirs:
         raise ValueError("average-shields needs at least one run dir")
     restored = [checkpoint.restore_params(os.path.join(d, "checkpoints")) for d in run_dirs]
-    first = restored[0][1]["config"]
-    for d, (_, meta) in zip(run_dirs, restored, strict=True):
+    # A saved config lacks the fields added after its run; they held their defaults then.
+    defaults = PretrainConfig().to_dict()
+    configs = [{**defaults, **meta["config"]} for _, meta in restored]
+    first = configs[0]
+    for d, saved in zip(run_dirs, configs, strict=True):
         for field in ("env", "mask_blocked_actions"):
-            if meta["config"][field] != first[field]:
-                raise ValueError(f"run {d!r} has config field {field!r} unlike the first run's")
-    differ = sorted({f for _, m in restored for f in first if m["config"].get(f) != first[f]})
+            if saved[field] != first[field]:
+                raise ValueError(
+                    f"run {d!r} has config field {field!r} = {saved[field]!r} unlike the first "
+                    f"run's {first[field]!r}"
+                )
+    differ = sorted({f for saved in configs for f in first if saved[f] != first[f]})
     config = PretrainConfig.from_dict(first)
     config = config if seed is None else config.replace(seed=seed)
     params = average_params([p for p, _ in restored])
@@ -127,7 +139,7 @@ def average_shields(
     if save is not None:
         checkpoint.save_params(
             os.path.join(save, "checkpoints"), params,
-            {"config": first, "level": restored[0][1]["level"],
+            {"config": restored[0][1]["config"], "level": restored[0][1]["level"],
              "weight_average_of": ingredients},
             max(i["iteration"] for i in ingredients),
         )  # fmt: skip
