@@ -18,6 +18,10 @@ from tljax.logic import TaskState, progress, satisfied
 if TYPE_CHECKING:  # pretrain imports this module
     from tljax.agents.pretrain import Trainer
 
+# fold_in salt of the final evaluation's key: its episodes depend on the seed only, so every
+# checkpoint of a seed is scored on the same episodes, none drawn from the training keys.
+FINAL_EVAL_KEY_SALT = 0xE7A1
+
 _progress = jax.vmap(progress)
 _satisfied = jax.vmap(satisfied)
 
@@ -129,7 +133,7 @@ def final_evaluation(
     """
     config = trainer.config
     levels = tuple(range(1, config.top_level + 1))
-    key = jax.random.fold_in(jax.random.key(config.seed), 0xE7A1)
+    key = jax.random.fold_in(jax.random.key(config.seed), FINAL_EVAL_KEY_SALT)
     success = evaluate_levels(trainer, params, key, levels, episodes)
     single = evaluate_levels(trainer, params, key, levels, episodes, 1)
     return {

@@ -41,6 +41,10 @@ from tljax.agents.replay import ReplayState, replay_add, replay_init, replay_sam
 from tljax.logic import TaskState, path_lengths, progress, progress_trace, sample_task, satisfied
 from tljax.networks.reward import RewardQNetwork
 
+# fold_in salt of the online layout family's key: the family depends on the seed only, apart
+# from the keys the run splits for acting, learning and resets.
+LAYOUT_FAMILY_SALT = 0x0711
+
 
 class RewardTransition(struct.PyTreeNode):
     """One stored transition of ``Q_R``.
@@ -274,7 +278,7 @@ def online_env(config: OnlineConfig, shield_config: Any) -> tuple[Any, Any]:
         overrides["terminate_on_target"] = False
     env, params = tljax.envs.make(config.env, **overrides)
     if config.layouts > 0:
-        key = jax.random.fold_in(jax.random.key(config.seed), 0x0711)
+        key = jax.random.fold_in(jax.random.key(config.seed), LAYOUT_FAMILY_SALT)
         params = env.make_layout_pool(key, params, config.layouts)
     return env, params
 

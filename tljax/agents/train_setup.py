@@ -21,6 +21,10 @@ from tljax.agents.policy import build_network
 from tljax.logic import TaskState
 from tljax.networks.shield import ShieldEnsemble, ShieldQNetwork
 
+# fold_in salt of the training layout pool's key: a key of its own, apart from those a run splits
+# from jax.random.key(seed), and fixed by the seed, so a resumed run rebuilds the same pool.
+POOL_KEY_SALT = 0x9001
+
 
 class TrainSetup(NamedTuple):
     """What a pre-training run fixes before tracing (static: closed over, never traced).
@@ -81,7 +85,7 @@ def training_env_params(env, params, pool_size: int, seed: int):
     (fresh layouts, almost surely outside the pool)."""
     if pool_size <= 0 or not hasattr(env, "make_layout_pool"):
         return params
-    key = jax.random.fold_in(jax.random.key(seed), 0x9001)  # fixed by the seed: resumable
+    key = jax.random.fold_in(jax.random.key(seed), POOL_KEY_SALT)
     return env.make_layout_pool(key, params, pool_size)
 
 
