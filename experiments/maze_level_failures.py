@@ -14,7 +14,8 @@ line with:
   shield goes for the first.
 - ``start_state_values``: on the first ``--value-episodes`` episodes, whole and cut to the first
   letter, at the start state: the true fewest moves d* to satisfy the task (breadth-first search
-  over position, held keys, opened doors and path pointers, ``maze_search.steps_to_satisfy``),
+  over position, held keys, opened doors and path pointers,
+  ``tljax.envs.maze_search.steps_to_satisfy``),
   whether the greedy move is an optimal one, and the error of the shield's value in log space,
   log max_a Q - log gamma^(d* - 1) (the true value, with reward 1 on the satisfying move), binned
   by d*.
@@ -42,13 +43,13 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
-from maze_search import move, next_letter_behind_door, steps_to_satisfy  # experiments/
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import sample_test_task
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
+from tljax.envs.maze_search import move, next_letter_behind_door, steps_to_satisfy
 from tljax.envs.types import MOVES
 from tljax.logic.encoding import progress_trace, valid_mask
 

@@ -11,8 +11,8 @@ EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
 
 
 def load(name: str) -> ModuleType:
-    """The module of ``experiments/<name>.py``; like a script run from there, it can import the
-    helpers beside it (``maze_search``)."""
+    """The module of ``experiments/<name>.py``, as if run from there (``experiments/`` on the
+    path)."""
     if str(EXPERIMENTS) not in sys.path:
         sys.path.insert(0, str(EXPERIMENTS))
     spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
