@@ -102,6 +102,23 @@ def test_masked_training_stores_only_allowed_actions(trainer):
 
 
 def test_masking_needs_an_env_with_action_mask():
+    """An env object of the plain contract (reset, step, sizes) without ``action_mask``."""
+    toy, params = tljax.envs.make("Toy-4x4-3")
+
+    class NoMask:
+        num_actions, num_letters = toy.num_actions, toy.num_letters
+        reset, step, observation_shape = toy.reset, toy.step, toy.observation_shape
+
     config = SMALL.replace(env="Toy-4x4-3", task_planes=0, n_step=1, max_depth=3, top_level=2)
     with pytest.raises(ValueError, match="mask_blocked_actions"):
-        make_train(config)
+        make_train(config, env=NoMask(), env_params=params)
+
+
+def test_toy_action_mask_is_exactly_the_moves_that_move():
+    env, params = tljax.envs.make("Toy-3x3-2")
+    keys = jax.random.split(jax.random.key(4), 64)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    mask = env.action_mask(obs, params)
+    moved = jax.vmap(lambda s: moved_by_each_action(env, params, s))(state)
+    np.testing.assert_array_equal(np.asarray(mask), np.asarray(moved))
+    assert not bool(mask.all())  # some starts are on an edge

@@ -52,27 +52,19 @@ class TrainSetup(NamedTuple):
 
 
 def make_env(name: str, max_episode_steps: int):
-    """``(env, params)`` for pre-training on a named env.
+    """``(env, params)`` for pre-training on a named env (:func:`tljax.envs.make`).
 
-    ``Toy-<size>x<size>-<letters>`` gives :mod:`tljax.agents.toy_env`; any other name goes to
-    ``tljax.envs.make`` with the env's own time limit set to ``max_episode_steps`` and, for the
-    Maze, ``terminate_on_target`` off (the offline task replaces the env reward).
+    The env's own time limit is set to ``max_episode_steps`` and, for the Maze,
+    ``terminate_on_target`` is off (the offline task replaces the env reward); the toy grid
+    (``Toy-<size>x<size>-<letters>``) has neither, the loop owning its time limit.
 
     Raises:
-        ValueError: a malformed Toy name (other names are checked by ``tljax.envs.make``).
+        ValueError: an unknown or malformed env name.
     """
-    if name.startswith("Toy"):
-        from tljax.agents.toy_env import make_toy
-
-        try:
-            _, grid, letters = name.split("-")
-            size = int(grid.split("x")[0])
-            num_letters = int(letters)
-        except ValueError as error:
-            raise ValueError(f"env name {name!r}: expected Toy-<size>x<size>-<letters>") from error
-        return make_toy(size=size, num_letters=num_letters)
     import tljax.envs
 
+    if name.startswith("Toy-"):
+        return tljax.envs.make(name)
     overrides = {"max_steps": max_episode_steps}
     if name.startswith("Maze"):
         overrides["terminate_on_target"] = False

@@ -4,7 +4,8 @@
 >>> obs, state = env.reset(jax.random.key(0), params)
 >>> obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
-``info["letter"]`` is the letter entered this step (-1 if none). See ``types`` for the
+``info["letter"]`` is the letter entered this step (-1 if none). ``make("Toy-4x4-3")`` gives a
+tiny letter grid for tests and examples (:mod:`tljax.envs.toy`). See ``types`` for the
 conventions, ``wrappers`` for auto-reset and the task carrier, ``gymnax_adapter`` for gymnax
 code, ``rendering`` for pictures and ``python -m tljax.envs.render`` for episode GIFs.
 """
@@ -29,6 +30,7 @@ from tljax.envs.maze import (
     render_maze,
 )
 from tljax.envs.registry import make, registered_envs
+from tljax.envs.toy import ToyLetterEnv, ToyParams, ToyState
 from tljax.envs.types import ACTION_NAMES, DOWN, LEFT, NO_LETTER, RIGHT, UP, Environment, Wrapper
 from tljax.envs.wrappers import AutoResetWrapper, TaskEnvState, TaskParams, TaskWrapper
 
@@ -47,6 +49,9 @@ __all__ = [
     "LetterParams",
     "LetterState",
     "MazeEnv",
+    "ToyLetterEnv",
+    "ToyParams",
+    "ToyState",
     "MazeLayout",
     "MazeParams",
     "MazeState",

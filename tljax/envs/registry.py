@@ -1,7 +1,12 @@
-"""Named envs: ``make("Letter-7x7")`` and ``make("Maze-11x11")`` return ``(env, params)``."""
+"""Named envs: ``make("Letter-7x7")`` and ``make("Maze-11x11")`` return ``(env, params)``.
+
+Besides the fixed names, ``Toy-<size>x<size>-<letters>`` (e.g. ``Toy-4x4-3``) names the tiny
+letter grid of :mod:`tljax.envs.toy`, whose sizes are in its name.
+"""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -9,6 +14,7 @@ import jax.numpy as jnp
 
 from tljax.envs.letter import LetterEnv
 from tljax.envs.maze import MazeEnv
+from tljax.envs.toy import ToyLetterEnv
 from tljax.envs.types import Environment
 
 _REGISTRY: dict[str, Callable[[], Environment]] = {
@@ -21,16 +27,28 @@ _REGISTRY: dict[str, Callable[[], Environment]] = {
 }
 
 
+TOY_NAME = re.compile(r"Toy-(\d+)x(\d+)-(\d+)")
+TOY_FORM = "Toy-<size>x<size>-<letters>"
+
+
 def registered_envs() -> tuple[str, ...]:
-    """The names :func:`make` accepts."""
+    """The fixed names :func:`make` accepts (and any ``Toy-<size>x<size>-<letters>``)."""
     return tuple(_REGISTRY)
+
+
+def _make_toy(name: str) -> ToyLetterEnv:
+    match = TOY_NAME.fullmatch(name)
+    if match is None or match[1] != match[2]:
+        raise ValueError(f"env name {name!r}: expected {TOY_FORM}")
+    return ToyLetterEnv(size=int(match[1]), num_letters=int(match[3]))
 
 
 def make(name: str, **param_overrides: Any) -> tuple[Environment, Any]:
     """Builds a named env and its default params.
 
     Args:
-        name: one of :func:`registered_envs` (``"Letter-7x7"``, ``"Maze-11x11"``, ...).
+        name: one of :func:`registered_envs` (``"Letter-7x7"``, ``"Maze-11x11"``, ...) or
+            ``Toy-<size>x<size>-<letters>``.
         **param_overrides: params fields to replace, e.g. ``max_steps=100`` or
             ``target_letter=2``; each keeps the field's dtype.
 
@@ -40,8 +58,16 @@ def make(name: str, **param_overrides: Any) -> tuple[Environment, Any]:
     Raises:
         ValueError: unknown ``name`` or params field.
     """
+    if name.startswith("Toy-"):
+        env = _make_toy(name)
+        if param_overrides:
+            field = sorted(param_overrides)[0]
+            raise ValueError(f"{name} params have no field {field!r} to override")
+        return env, env.default_params()
     if name not in _REGISTRY:
-        raise ValueError(f"unknown env name {name!r}; known: {', '.join(_REGISTRY)}")
+        raise ValueError(
+            f"unknown env name {name!r}; known: {', '.join(_REGISTRY)}, or {TOY_FORM}"
+        )
     env = _REGISTRY[name]()
     params = env.default_params()
     for field, value in param_overrides.items():
