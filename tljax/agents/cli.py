@@ -313,58 +313,52 @@ def evaluate_checkpoint(
     }
 
 
+def _print_result(command: str, compute, save: str | None = None) -> int:
+    """Runs ``compute()`` and prints its dict as one JSON line (also to ``save/results.json``
+    when given); a ValueError is printed as ``command: message`` with exit status 2."""
+    try:
+        result = compute()
+    except ValueError as error:
+        print(f"{command}: {error}", file=sys.stderr)
+        return 2
+    line = json.dumps(result)
+    if save is not None:
+        with open(os.path.join(save, "results.json"), "w") as f:
+            f.write(line + "\n")
+    print(line)
+    return 0
+
+
 def run_evaluate(args: argparse.Namespace) -> int:
     """Runs ``evaluate-shield``; prints one JSON line."""
-    try:
-        result = evaluate_checkpoint(
-            args.checkpoint, env=args.env, level=args.level, episodes=args.episodes,
-            seed=args.seed, max_num_paths=args.max_num_paths, epsilon=args.epsilon,
-        )  # fmt: skip
-    except ValueError as error:
-        print(f"evaluate-shield: {error}", file=sys.stderr)
-        return 2
-    print(json.dumps(result))
-    return 0
+    return _print_result("evaluate-shield", lambda: evaluate_checkpoint(
+        args.checkpoint, env=args.env, level=args.level, episodes=args.episodes,
+        seed=args.seed, max_num_paths=args.max_num_paths, epsilon=args.epsilon,
+    ))  # fmt: skip
 
 
 def run_export(args: argparse.Namespace) -> int:
     """Runs ``export-state``; prints one JSON line (the dir, the iteration, the bytes written)."""
     from tljax.agents.runner import export_state
 
-    try:
-        result = export_state(args.checkpoint, args.out)
-    except ValueError as error:
-        print(f"export-state: {error}", file=sys.stderr)
-        return 2
-    print(json.dumps(result))
-    return 0
+    return _print_result("export-state", lambda: export_state(args.checkpoint, args.out))
 
 
 def run_final_eval(args: argparse.Namespace) -> int:
     """Runs ``final-eval``; prints one JSON line."""
     from tljax.agents.shield_tools import final_eval
 
-    try:
-        result = final_eval(args.run_dir, args.episodes, args.params, args.save)
-    except ValueError as error:
-        print(f"final-eval: {error}", file=sys.stderr)
-        return 2
-    print(json.dumps(result))
-    return 0
+    return _print_result(
+        "final-eval", lambda: final_eval(args.run_dir, args.episodes, args.params, args.save)
+    )
 
 
 def run_average(args: argparse.Namespace) -> int:
     """Runs ``average-shields``; prints one JSON line (also ``--save``'s ``results.json``)."""
     from tljax.agents.shield_tools import average_shields
 
-    try:
-        result = average_shields(args.run_dirs, args.episodes, args.seed, args.save)
-    except ValueError as error:
-        print(f"average-shields: {error}", file=sys.stderr)
-        return 2
-    line = json.dumps(result)
-    if args.save is not None:
-        with open(os.path.join(args.save, "results.json"), "w") as f:
-            f.write(line + "\n")
-    print(line)
-    return 0
+    return _print_result(
+        "average-shields",
+        lambda: average_shields(args.run_dirs, args.episodes, args.seed, args.save),
+        save=args.save,
+    )

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.resources
 import json
-import re
 from typing import Any
 
 from tljax.agents.dqn import LOSSES
@@ -266,13 +265,12 @@ class PretrainConfig:
             value = getattr(self, name)
             if value < 0:
                 raise ValueError(f"config field {name!r} must be >= 0, got {value}")
-        from tljax.envs.registry import registered_envs
+        from tljax.envs.registry import TOY_FORM, is_env_name, registered_envs
 
-        toy = re.fullmatch(r"Toy-(\d+)x\1-(\d+)", self.env)
-        if self.env not in registered_envs() and toy is None:
+        if not is_env_name(self.env):
             raise ValueError(
                 f"config field 'env' must be one of {', '.join(registered_envs())} or "
-                f"Toy-<size>x<size>-<letters>, got {self.env!r}"
+                f"{TOY_FORM}, got {self.env!r}"
             )
 
     def _checked_steps(self, steps: Any) -> tuple[tuple[int, float], ...]:

@@ -36,6 +36,12 @@ def registered_envs() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 
 
+def is_env_name(name: str) -> bool:
+    """Whether :func:`make` accepts ``name`` (a fixed name or a well-formed toy name)."""
+    match = TOY_NAME.fullmatch(name)
+    return name in _REGISTRY or (match is not None and match[1] == match[2])
+
+
 def _make_toy(name: str) -> ToyLetterEnv:
     match = TOY_NAME.fullmatch(name)
     if match is None or match[1] != match[2]:
