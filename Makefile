@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_EXP := $(VENV)/.installed-experiments
 STAMP_BENCH := $(VENV)/.installed-bench
 
-.PHONY: test test-slow pretrain online bench lint browser-deps experiments experiments-automata experiments-online clean
+.PHONY: test test-slow pretrain sweep online bench lint browser-deps experiments experiments-automata experiments-online clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,12 @@ test-slow: $(STAMP)
 
 pretrain: $(STAMP)
 	$(PY) -m tljax pretrain $(ARGS)
+
+# A hyperparameter sweep, all members in one compiled program (docs/sweeps.md); SPEC names the
+# spec file, ARGS adds flags (--minutes, --total-iterations, --devices, --resume, ...).
+SPEC ?= experiments/sweeps/letter_lr_seed.json
+sweep: $(STAMP_EXP)
+	$(PY) -m tljax sweep --spec $(SPEC) $(ARGS)
 
 # The joint loop on Letter with the committed shield, the constraint "ab | cd" and the simulated
 # oracle: 3000 episodes, about a minute on 2 cores. ARGS adds flags (see python -m tljax online -h).

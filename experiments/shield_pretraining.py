@@ -8,10 +8,10 @@ the latest in-loop evaluation success (greedy, fresh layouts, fresh tasks of the
 Each run ends with a success-per-level evaluation. Writes ``curves.csv``, ``final.json`` and
 ``shield_pretraining.png`` (curriculum level and evaluation success vs env steps) to ``--out``.
 
-All seeds of a variant train together under ``vmap`` (``Trainer.make_chunk(..., seeds=True)``:
-the seeds share the iteration counter, so the update and evaluation conditionals stay
-conditionals). ``--minutes`` is the budget of one variant, all its seeds together. The figure
-shows the median over seeds and their range.
+All seeds of a variant train together as one sweep over the seed (``python -m tljax sweep``,
+:mod:`tljax.agents.sweep_runner`; each variant's sweep, with its log, checkpoints and one shield
+per seed, in ``OUT/runs/<env>/<variant>``). ``--minutes`` is the budget of one variant, all its
+seeds together. The figure shows the median over seeds and their range.
 
 Usage::
 
@@ -26,60 +26,52 @@ import argparse
 import csv
 import json
 import os
-import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from tljax.agents.config import ABLATIONS, default_config, with_ablation
-from tljax.agents.pretrain import make_train
-from tljax.agents.runner import evaluate_levels
+from tljax.agents.sweep_runner import run_sweep
+from tljax.agents.sweep_spec import parse_spec
 
 FIELDS = ("env", "variant", "seed", "iteration", "env_steps", "wall_s", "level", "eval_success",
           "eval_level")  # fmt: skip
 
 
-def run_variant(env: str, variant: str, seeds: list[int], iterations: int, minutes: float,
-                chunk: int, final_episodes: int) -> tuple[list[dict], list[dict]]:  # fmt: skip
-    """Trains one variant for all ``seeds`` at once under ``vmap``; returns per-chunk rows and
-    the final per-level success of each seed."""
-    config = with_ablation(default_config(env), variant).replace(chunk_iterations=chunk)
-    trainer = make_train(config)
-    keys = jnp.stack([jax.random.key(seed) for seed in seeds])
-    state = jax.jit(jax.vmap(trainer.init))(keys)
-    fn = jax.jit(trainer.make_chunk(chunk, seeds=True), donate_argnums=0)
-    rows, start = [], time.perf_counter()
-    while int(state.iteration[0]) < iterations and time.perf_counter() - start < 60 * minutes:
-        state, metrics = fn(state, jnp.int32(min(chunk, iterations - int(state.iteration[0]))))
-        m = jax.tree.map(np.asarray, metrics)  # [chunk, num_seeds]
-        wall = round(time.perf_counter() - start, 1)
-        for i, seed in enumerate(seeds):
-            evals = m.eval_success[:, i] >= 0
-            rows.append({
-                "env": env, "variant": variant, "seed": seed,
-                "iteration": int(state.iteration[i]),
-                "env_steps": int(state.iteration[i]) * config.num_envs,
-                "wall_s": wall,
-                "level": int(state.level[i]),
-                "eval_success": float(m.eval_success[evals, i][-1]) if evals.any() else np.nan,
-                "eval_level": int(m.eval_level[evals, i][-1]) if evals.any() else -1,
-            })  # fmt: skip
-    wall = round(time.perf_counter() - start, 1)
-    levels = tuple(range(1, config.top_level + 1))
-    finals = []
-    for i, seed in enumerate(seeds):
-        params = jax.tree.map(lambda x, i=i: x[i], state.params)
-        success = evaluate_levels(
-            trainer, params, jax.random.fold_in(jax.random.key(seed), 0xE7A1), levels,
-            final_episodes,
-        )  # fmt: skip
-        finals.append({
-            "env": env, "variant": variant, "seed": seed, "iterations": int(state.iteration[i]),
-            "env_steps": int(state.iteration[i]) * config.num_envs, "level": int(state.level[i]),
-            "wall_s_all_seeds": wall, "num_seeds_vmapped": len(seeds),
-            "success_per_level": {str(k): round(v, 4) for k, v in success.items()},
-        })  # fmt: skip
+def run_variant(
+    env: str, variant: str, seeds: list[int], iterations: int, minutes: float, chunk: int,
+    final_episodes: int, out: str,
+) -> tuple[list[dict], list[dict]]:  # fmt: skip
+    """Trains one variant for all ``seeds`` at once, as a sweep over the seed (its outputs in
+    ``out/runs/<env>/<variant>``); returns per-chunk rows and the final per-level success of
+    each seed."""
+    config = with_ablation(default_config(env), variant).replace(
+        chunk_iterations=chunk, total_iterations=iterations, minutes=minutes,
+        target_success=None,  # the curves run to the budget
+    )  # fmt: skip
+    spec = parse_spec({"base": config.to_dict(), "grid": {"seed": seeds}})
+    sweep_dir = os.path.join(out, "runs", env, variant)
+    results = run_sweep(spec, sweep_dir, final_episodes=final_episodes)
+    with open(os.path.join(sweep_dir, "log.csv"), newline="") as f:
+        log = list(csv.DictReader(f))
+    rows = [
+        {
+            "env": env, "variant": variant, "seed": seeds[int(r["member"])],
+            "iteration": int(r["iteration"]), "env_steps": int(r["env_steps"]),
+            "wall_s": float(r["wall_s"]), "level": int(r["level"]),
+            "eval_success": float(r["eval_success"]) if float(r["eval_success"]) >= 0 else np.nan,
+            "eval_level": int(r["eval_level"]),
+        }
+        for r in log
+    ]  # fmt: skip
+    finals = [
+        {
+            "env": env, "variant": variant, "seed": m["seed"], "iterations": m["iterations"],
+            "env_steps": m["env_steps"], "level": m["level"],
+            "wall_s_all_seeds": results["train_wall_s"], "num_seeds_vmapped": len(seeds),
+            "success_per_level": m["success_per_level"],
+        }
+        for m in results["members"]
+    ]  # fmt: skip
     return rows, finals
 
 
@@ -150,7 +142,8 @@ def main() -> None:
     for env in args.envs:
         for variant in args.variants:
             rows, variant_finals = run_variant(env, variant, args.seeds, args.iterations,
-                                               args.minutes, args.chunk, args.final_episodes)
+                                               args.minutes, args.chunk, args.final_episodes,
+                                               args.out)
             all_rows += rows
             finals += variant_finals
             for final in variant_finals:

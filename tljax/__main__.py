@@ -1,6 +1,7 @@
 """Command line: ``python -m tljax COMMAND ...`` (learn, pretrain, evaluate-shield, ..., online).
 
-The commands: learn, pretrain, evaluate-shield, export-state, final-eval, average-shields, online.
+The commands: learn, pretrain, evaluate-shield, export-state, final-eval, average-shields, sweep,
+online.
 
 Each subcommand lives with the part of tljax it drives; this module only dispatches.
 """
@@ -16,6 +17,7 @@ import sys
 SUBCOMMAND_MODULES = (
     ("tljax.learn.cli", "learn"),
     ("tljax.agents.cli", "pretrain, evaluate-shield, export-state, final-eval, average-shields"),
+    ("tljax.agents.sweep_cli", "sweep"),
     ("tljax.agents.online_cli", "online"),
 )
 

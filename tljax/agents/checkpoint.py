@@ -77,10 +77,31 @@ def _fields(state: Any) -> Any:
     }
 
 
-def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
-    options = ocp.CheckpointManagerOptions(
-        max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+def wrap_keys(tree: Any, template: Any) -> Any:
+    """Inverse of :func:`keys_to_data` for arrays anywhere, sharded over processes included
+    (jitted, so every process of a multi-process job runs it; :func:`data_to_keys` reads the
+    data back to the host instead)."""
+
+    def wrap(tmpl, x):
+        return jax.random.wrap_key_data(x, impl=_key_impl(tmpl)) if _is_key(tmpl) else x
+
+    return jax.jit(lambda t: jax.tree.map(wrap, template, t))(tree)
+
+
+def _manager(directory: str, max_to_keep: int = 2, local: bool = False) -> ocp.CheckpointManager:
+    # local: this process alone reads or writes (in a multi-process job, orbax otherwise waits
+    # for every process at each step).
+    multiprocessing = (
+        ocp.options.MultiprocessingOptions(
+            primary_host=jax.process_index(), active_processes={jax.process_index()}
+        )
+        if local and jax.process_count() > 1
+        else ocp.options.MultiprocessingOptions()
     )
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False,
+        multiprocessing_options=multiprocessing,
+    )  # fmt: skip
     return ocp.CheckpointManager(
         os.path.abspath(directory), options=options, item_names=("state", "params", "meta")
     )
@@ -107,10 +128,13 @@ def save(directory: str, state: Any, meta: dict[str, Any], *, replay: bool = Tru
     return _save(directory, step, meta, **{k: ocp.args.StandardSave(v) for k, v in items.items()})
 
 
-def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) -> int:
+def save_params(
+    directory: str, params: Any, meta: dict[str, Any], step: int, *, local: bool = False
+) -> int:
     """Saves a shield without a train state (``params`` and ``meta`` only, under ``step``), e.g.
     parameters made outside training: ``evaluate-shield`` and the online phase read it, while
-    ``--resume`` from it fails with a ValueError naming the missing state.
+    ``--resume`` from it fails with a ValueError naming the missing state. ``local``: written by
+    this process alone (host arrays), in a multi-process job.
 
     Returns:
         The step written.
@@ -118,9 +142,9 @@ def save_params(directory: str, params: Any, meta: dict[str, Any], step: int) ->
     Raises:
         ValueError: ``directory`` already holds a checkpoint (it is never overwritten).
     """
-    if latest_step(directory) is not None:
+    if latest_step(directory, local=local) is not None:
         raise ValueError(f"{directory!r} already holds a checkpoint; pick another dir")
-    return _save(directory, step, meta, params=ocp.args.StandardSave(params))
+    return _save(directory, step, meta, local=local, params=ocp.args.StandardSave(params))
 
 
 def save_tree(directory: str, state: Any, meta: dict[str, Any], step: int) -> int:
@@ -134,11 +158,13 @@ def save_tree(directory: str, state: Any, meta: dict[str, Any], step: int) -> in
     return _save(directory, step, meta, state=state_item)
 
 
-def _save(directory: str, step: int, meta: dict[str, Any], **items: Any) -> int:
+def _save(
+    directory: str, step: int, meta: dict[str, Any], local: bool = False, **items: Any
+) -> int:
     """Writes ``items`` (orbax save args by item name) and ``meta`` (with the step as its
-    ``iteration``) as ``step``, synchronously."""
+    ``iteration``) as ``step``, synchronously (``local``: see :func:`save_params`)."""
     meta_item = ocp.args.JsonSave({**meta, "iteration": step})
-    with _manager(directory) as manager:
+    with _manager(directory, local=local) as manager:
         manager.save(step, args=ocp.args.Composite(**items, meta=meta_item), force=True)
         manager.wait_until_finished()
     return step
@@ -150,11 +176,12 @@ def checkpoints_in(directory: str) -> str:
     return nested if os.path.isdir(nested) else directory
 
 
-def latest_step(directory: str) -> int | None:
-    """The newest step in ``directory``, or None when it holds no checkpoint."""
+def latest_step(directory: str, *, local: bool = False) -> int | None:
+    """The newest step in ``directory``, or None when it holds no checkpoint (``local``: asked
+    by this process alone, see :func:`save_params`)."""
     if not os.path.isdir(directory):
         return None
-    with _manager(directory) as manager:
+    with _manager(directory, local=local) as manager:
         return manager.latest_step()
 
 
@@ -228,7 +255,12 @@ def _step_or_latest(directory: str, step: int | None) -> int:
 
 
 def restore_state(
-    directory: str, template: Any, step: int | None = None, *, without_replay: bool = False
+    directory: str,
+    template: Any,
+    step: int | None = None,
+    *,
+    without_replay: bool = False,
+    sharding: Any = None,
 ) -> Any:
     """Restores a full TrainState shaped like ``template`` (e.g. ``jax.eval_shape(init, key)``).
 
@@ -238,6 +270,8 @@ def restore_state(
         step: the step (default: the newest).
         without_replay: accept a checkpoint saved without its replay (``save(..., replay=False)``);
             its state then has ``replay=None``.
+        sharding: a ``jax.sharding.Sharding`` every leaf is restored with (e.g. a sweep's
+            members split over devices and processes); None: host-local arrays.
 
     Raises:
         ValueError: ``directory`` holds no checkpoint, or it is damaged, or it was saved without
@@ -252,14 +286,16 @@ def restore_state(
             )
         template = template.replace(replay=None)
     shapes = jax.eval_shape(keys_to_data, template)
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), shapes)
+    abstract = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), shapes
+    )
     restored = _restore(
         directory, step, ocp.args.Composite(state=ocp.args.StandardRestore(_fields(abstract)))
     )
     state = restored["state"]
     if dataclasses.is_dataclass(abstract):
         state = dataclasses.replace(abstract, **state)
-    return data_to_keys(state, template)
+    return data_to_keys(state, template) if sharding is None else wrap_keys(state, template)
 
 
 def read_meta(directory: str, step: int | None = None) -> dict[str, Any]:

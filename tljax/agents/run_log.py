@@ -11,13 +11,14 @@ CSV_FIELDS = (
 )  # fmt: skip
 
 
-def trim_log(log_path: str, iteration: int) -> float:
+def trim_log(log_path: str, iteration: int, fields: tuple[str, ...] = CSV_FIELDS) -> float:
     """Drops the log rows after ``iteration`` (chunks that ran after the newest checkpoint was
-    written, e.g. before a crash) and returns the training wall-clock of the last row kept."""
+    written, e.g. before a crash) and returns the training wall-clock of the last row kept
+    (``fields``: the log's columns)."""
     with open(log_path, newline="") as f:
         rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
     with open(log_path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
     return float(rows[-1]["wall_s"]) if rows else 0.0

@@ -44,7 +44,9 @@ __all__ = [  # the evaluation and provenance helpers are re-exported for callers
     "target_scores",
 ]
 
-def _chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainConfig) -> dict:
+def chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainConfig) -> dict:
+    """One ``log.csv`` row (:data:`CSV_FIELDS`) of a chunk's ``metrics`` (``[size]``, the skipped
+    tail included) and the ``state`` after it (its ``iteration``, ``updates`` and ``level``)."""
     m = jax.tree.map(np.asarray, metrics)
     ran = m.level >= 0  # a chunk's skipped tail has level -1
     m = jax.tree.map(lambda x: x[ran], m)
@@ -223,7 +225,7 @@ def pretrain(
             state, metrics = chunk(state, jnp.int32(n), updates_from)
             jax.block_until_ready(state)
             now = time.perf_counter()
-            row = _chunk_row(metrics, state, wall_before + now - start, now - c0, config)
+            row = chunk_row(metrics, state, wall_before + now - start, now - c0, config)
             writer.writerow(row)
             f.flush()
             meta = {"config": config.to_dict(), "level": int(state.level), **origin}

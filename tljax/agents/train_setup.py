@@ -103,18 +103,24 @@ def build_setup(
     network = build_network(config, num_actions, num_letters)
     if ensemble > 1:
         network = ShieldEnsemble(network, ensemble)
-    optimizer = optax.chain(
-        optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)
-    )
     return TrainSetup(
         config=config,
         env=env,
         train_params=training_env_params(env, env_params, config.layout_pool_size, config.seed),
         eval_params=env_params,
         network=network,
-        optimizer=optimizer,
+        optimizer=make_optimizer(config),
         num_letters=num_letters,
         num_actions=num_actions,
+    )
+
+
+def make_optimizer(config: PretrainConfig) -> optax.GradientTransformation:
+    """Gradient clipping at ``max_grad_norm``, then Adam at ``learning_rate``. Either may be a
+    traced scalar (a sweep member's, :mod:`tljax.agents.sweep`): the optimiser state has the
+    same structure whatever the values."""
+    return optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)
     )
 
 

@@ -250,19 +250,27 @@ def make_chunk(setup: TrainSetup, size: int, *, seeds: bool = False):
                 return multi_step(s, s.iteration[0], updates_from)
             return step_at(setup, s, s.iteration, updates_from)
 
-        def skip(s: TrainState) -> tuple[TrainState, Metrics]:
-            _, zeros = jax.eval_shape(one_step, s)
-            zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
-            return s, zeros.replace(level=jnp.full(zeros.level.shape, -1, jnp.int32))
-
-        def body(carry, i):
-            s, n = carry
-            s, m = jax.lax.cond(i < n, one_step, skip, s)
-            return (s, n), m
-
-        (state, _), metrics = jax.lax.scan(
-            body, (state, jnp.asarray(num_iterations, jnp.int32)), jnp.arange(size)
-        )
-        return state, metrics
+        return scan_chunk(one_step, state, num_iterations, size)
 
     return chunk
+
+
+def scan_chunk(one_step, state, num_iterations: jax.Array, size: int):
+    """``(state, metrics [size, ...])``: ``one_step`` (``state -> (state, Metrics)``) for the
+    first ``num_iterations`` (traced) of ``size`` (static) scan steps; the metrics of the
+    skipped tail are zeros with ``level = -1``."""
+
+    def skip(s):
+        _, zeros = jax.eval_shape(one_step, s)
+        zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
+        return s, zeros.replace(level=jnp.full(zeros.level.shape, -1, jnp.int32))
+
+    def body(carry, i):
+        s, n = carry
+        s, m = jax.lax.cond(i < n, one_step, skip, s)
+        return (s, n), m
+
+    (state, _), metrics = jax.lax.scan(
+        body, (state, jnp.asarray(num_iterations, jnp.int32)), jnp.arange(size)
+    )
+    return state, metrics

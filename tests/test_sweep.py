@@ -1,0 +1,307 @@
+"""Sweeps (``python -m tljax sweep``): the spec and its refusals, members equal to their single
+runs, no retrace, the layout pools, the host loop's outputs and exact resume, and the members
+split over two forced CPU devices."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from shield_tiny import CHUNK, TINY
+
+from tljax.agents import checkpoint, sweep
+from tljax.agents.config import PretrainConfig
+from tljax.agents.pretrain import make_train
+from tljax.agents.sweep_runner import run_sweep
+from tljax.agents.sweep_spec import parse_spec
+from tljax.agents.train_setup import build_setup
+
+# Member 0 is TINY itself; member 1 differs in the seed, the learning rate and the discount.
+SPEC = {
+    "env": TINY.env,
+    "base": TINY.to_dict(),
+    "zip": {"seed": [0, 1], "learning_rate": [TINY.learning_rate, 1e-3], "gamma": [0.95, 0.9]},
+}
+
+
+def test_spec_members_are_the_grid_times_the_zip():
+    spec = parse_spec({
+        "base": TINY.to_dict(),
+        "grid": {"learning_rate": [1e-3, 2e-3], "seed": [0, 1, 2]},
+        "zip": {"gamma": [0.9, 0.99], "target_tau": [0.1, 0.2]},
+    })  # fmt: skip
+    assert spec.axes == ("learning_rate", "seed", "gamma", "target_tau")
+    assert len(spec.members) == 2 * 3 * 2
+    assert spec.members[0] == (1e-3, 0, 0.9, 0.1)
+    assert spec.members[1] == (1e-3, 0, 0.99, 0.2)  # the zip varies fastest
+    assert spec.members[-1] == (2e-3, 2, 0.99, 0.2)
+    assert spec.configs[5].seed == 2 and spec.configs[5].gamma == 0.99
+    values = sweep.member_values(spec)
+    assert values["seed"].dtype == np.int32 and values["gamma"].dtype == np.float32
+    np.testing.assert_array_equal(values["seed"], [0, 0, 1, 1, 2, 2] * 2)
+    single = parse_spec({"base": TINY.to_dict()})  # no axes: one member, the base
+    assert single.members == ((),) and single.configs == (single.base,)
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"grid": {"num_envs": [8, 16]}}, "'num_envs' cannot be swept: it changes the train"),
+        ({"grid": {"eval_every": [10, 20]}}, "'eval_every' cannot be swept: it is the schedule"),
+        ({"zip": {"loss": ["bce", "mse"]}}, "'loss' cannot be swept: it fixes the compiled"),
+        ({"grid": {"learning_rat": [1e-3]}}, "unknown config field 'learning_rat'"),
+        ({"grid": {"gamma": []}}, "'gamma' needs a non-empty list"),
+        ({"grid": {"gamma": [0.9, "0.8"]}}, "'gamma' values must be numbers"),
+        ({"zip": {"gamma": [0.9, 0.8], "seed": [1]}}, "'zip' lists must have one length"),
+        ({"grid": {"gamma": [0.9, 1.5]}}, "sweep member 1 ({'gamma': 1.5}): config field 'gamma'"),
+        ({"grid": {"ema_tau": [0.01, 0.02]}}, "'ema_tau' is None in the base config"),
+        ({"grid": {"seed": [0]}, "zip": {"seed": [1]}}, "'seed' is set twice"),
+        ({"grid": {"seed": [0]}, "bases": {}}, "unknown sweep spec key(s) bases"),
+    ],
+)
+def test_spec_refusals_name_the_field(spec, message):
+    with pytest.raises(ValueError) as error:
+        parse_spec({"base": TINY.to_dict(), **spec})
+    assert message in str(error.value)
+
+
+def test_a_swept_field_set_by_a_flag_is_refused():
+    with pytest.raises(ValueError, match="'seed' is set twice"):
+        parse_spec({"base": TINY.to_dict(), "grid": {"seed": [0, 1]}}, {"seed": 3})
+
+
+@pytest.fixture(scope="module")
+def swept():
+    """The 2-member sweep of SPEC after two chunks, stepped by a chunk that may trace once."""
+    spec = parse_spec(SPEC)
+    setup = build_setup(spec.base)
+    seeds = [c.seed for c in spec.configs]
+    values = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
+    pools, axes = sweep.member_pools(setup, seeds)
+    state = jax.jit(lambda v, p: sweep.init_members(setup, v, p, axes, seeds))(values, pools)
+    chex.clear_trace_counter()
+    chunk = jax.jit(chex.assert_max_traces(sweep.make_sweep_chunk(setup, CHUNK, axes), n=1))
+    for _ in range(2):
+        state, metrics = chunk(state, pools, jnp.int32(CHUNK))
+    return spec, state, metrics
+
+
+def test_members_follow_their_single_runs(swept, trained):
+    """Each member of a vmapped sweep follows the single run of its own config: member 0 is
+    TINY's run (the ``trained`` fixture), member 1 a run of another seed, rate and discount.
+    Equal keys, counters, levels and evaluation scores; parameters to float rounding (a swept
+    value is an f32 array where the single run folds a Python float into the program)."""
+    spec, state, metrics = swept
+    other = make_train(spec.configs[1])
+    single = jax.jit(other.init)(jax.random.key(1))
+    single_chunk = jax.jit(other.make_chunk(CHUNK))
+    for _ in range(2):
+        single, single_metrics = single_chunk(single, jnp.int32(CHUNK))
+    chex.assert_shape(metrics.loss, (CHUNK, 2))
+    states, _ = trained
+    for i, reference, ref_eval in ((0, states[2], None), (1, single, single_metrics)):
+        got = jax.tree.map(lambda x, i=i: x[i], state.train)
+        chex.assert_trees_all_equal(
+            jax.random.key_data(got.key), jax.random.key_data(reference.key)
+        )
+        assert int(got.iteration) == int(reference.iteration) == 2 * CHUNK
+        assert int(got.updates) == int(reference.updates)
+        assert int(got.level) == int(reference.level)
+        chex.assert_trees_all_equal(got.replay.size, reference.replay.size)
+        chex.assert_trees_all_close(got.params, reference.params, rtol=1e-4, atol=1e-5)
+        if ref_eval is not None:
+            np.testing.assert_allclose(
+                np.asarray(metrics.eval_success[:, i]), np.asarray(ref_eval.eval_success),
+                atol=1e-6,
+            )  # fmt: skip
+    # The members really differ (seed, rate): their parameters are not the same.
+    kernel = state.train.params["params"]["head_out"]["kernel"]
+    assert not np.allclose(kernel[0], kernel[1])
+
+
+def test_member_pools_stack_only_what_differs():
+    config = PretrainConfig(env="Letter-7x7", layout_pool_size=16, minutes=None)
+    setup = build_setup(config)
+    shared, shared_axes = sweep.member_pools(setup, [0, 0, 0])
+    assert all(a is None for a in jax.tree.leaves(shared_axes, is_leaf=lambda x: x is None))
+    pools, axes = sweep.member_pools(setup, [0, 1, 0])
+    flat_axes = jax.tree.leaves(axes, is_leaf=lambda x: x is None)
+    stacked = [p for p, a in zip(jax.tree.leaves(pools), flat_axes, strict=True) if a == 0]
+    assert stacked and all(p.shape[:2] == (3, 16) for p in stacked)  # [members, pool, ...]
+    member_pool = jax.tree.map(lambda p, a: p[2] if a == 0 else p, pools, axes)
+    chex.assert_trees_all_equal(member_pool, shared)  # member 2's seed is 0 again
+
+
+def _log_rows(out) -> list[dict]:
+    with open(os.path.join(out, "log.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    timing = ("wall_s", "env_steps_per_s", "updates_per_s")
+    return [{k: v for k, v in row.items() if k not in timing} for row in rows]
+
+
+def _spec_with(total: int) -> object:
+    return parse_spec(SPEC, {"total_iterations": total})
+
+
+def test_sweep_outputs_and_exact_resume(tmp_path):
+    """One sweep of 100 iterations against 50 then ``--resume`` to 100: the same log, the same
+    member shields bit for bit; every output is written and a member is a shield."""
+    whole, broken = str(tmp_path / "whole"), str(tmp_path / "broken")
+    results = run_sweep(_spec_with(2 * CHUNK), whole, progress=False, final_episodes=32)
+    run_sweep(_spec_with(CHUNK), broken, progress=False, final_episodes=32)
+    with pytest.raises(ValueError, match="already holds a sweep's checkpoints"):
+        run_sweep(_spec_with(2 * CHUNK), broken, progress=False, final_episodes=32)
+    with pytest.raises(ValueError, match="other axes or member values"):
+        other = parse_spec({**SPEC, "zip": {"seed": [0, 2]}}, {"total_iterations": 2 * CHUNK})
+        run_sweep(other, broken, resume=True, progress=False)
+    resumed = run_sweep(_spec_with(2 * CHUNK), broken, resume=True, progress=False,
+                        final_episodes=32)  # fmt: skip
+    assert _log_rows(whole) == _log_rows(broken)
+    assert [int(r["member"]) for r in _log_rows(whole)] == [0, 1, 0, 1]
+    for i in range(2):
+        a, meta = checkpoint.restore_params(os.path.join(whole, "members", str(i)))
+        b, _ = checkpoint.restore_params(os.path.join(broken, "members", str(i)))
+        chex.assert_trees_all_equal(a, b)
+        assert meta["config"]["seed"] == i and meta["level"] == results["members"][i]["level"]
+    for key in ("success_per_level", "level", "iterations", "updates"):
+        assert [m[key] for m in results["members"]] == [m[key] for m in resumed["members"]]
+    assert results["members"][1]["learning_rate"] == 1e-3
+    assert results["members"][0]["iterations"] == 2 * CHUNK and results["devices"] == 1
+    for name in ("results.json", "summary.md"):
+        assert os.path.getsize(os.path.join(whole, name)) > 0
+    with open(os.path.join(whole, "summary.md")) as f:
+        table = f.read().splitlines()
+    assert table[0].startswith("| member | seed | learning_rate | gamma | level |")
+    assert len(table) == 2 + 2
+    from tljax.agents.cli import evaluate_checkpoint
+
+    scored = evaluate_checkpoint([os.path.join(whole, "members", "1")], env=None, level=1,
+                                 episodes=16, seed=0, max_num_paths=None, epsilon=0.0)  # fmt: skip
+    assert 0.0 <= scored["success_rate"] <= 1.0
+
+
+def test_cli_refuses_a_shape_field_before_compiling(tmp_path, capsys):
+    from tljax.__main__ import main
+
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"base": TINY.to_dict(), "grid": {"hidden": [16, 32]}}))
+    assert main(["sweep", "--spec", str(spec), "--out", str(tmp_path / "out")]) == 2
+    assert "field 'hidden' cannot be swept: it changes the train state's shapes" in (
+        capsys.readouterr().err
+    )
+    assert not (tmp_path / "out").exists()
+
+
+TWO_DEVICES = """
+import json, sys
+import jax, numpy as np
+sys.path.insert(0, {tests!r})
+from test_sweep import SPEC
+from tljax.agents import checkpoint
+from tljax.agents.sweep_runner import run_sweep
+from tljax.agents.sweep_spec import parse_spec
+assert jax.device_count() == 2, jax.devices()
+spec = parse_spec(SPEC, {{"total_iterations": 100}})
+out = {{}}
+for devices in (1, 2):
+    res = run_sweep(spec, {root!r} + f"/d{{devices}}", devices=devices, progress=False,
+                    final_episodes=32)
+    params = [checkpoint.restore_params({root!r} + f"/d{{devices}}/members/{{i}}")[0]
+              for i in range(2)]
+    out[devices] = (res, params)
+diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+           for i in range(2)
+           for a, b in zip(jax.tree.leaves(out[1][1][i]), jax.tree.leaves(out[2][1][i])))
+print(json.dumps({{
+    "devices": [out[1][0]["devices"], out[2][0]["devices"]],
+    "success": [[m["success_per_level"] for m in out[d][0]["members"]] for d in (1, 2)],
+    "levels": [[m["level"] for m in out[d][0]["members"]] for d in (1, 2)],
+    "max_param_diff": diff,
+}}))
+"""
+
+
+def test_two_forced_devices_match_one(tmp_path):
+    """The members split over two CPU devices (``shard_map``) train as on one: the same levels
+    and final scores, parameters equal to float rounding (each device vectorises its half of
+    the members, one device all of them, so XLA may order a reduction differently)."""
+    tests = os.path.dirname(os.path.abspath(__file__))
+    env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")
+           + " --xla_force_host_platform_device_count=2"}  # fmt: skip
+    script = TWO_DEVICES.format(tests=tests, root=str(tmp_path))
+    done = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    line = json.loads(done.stdout.strip().splitlines()[-1])
+    assert line["devices"] == [1, 2]
+    assert line["levels"][0] == line["levels"][1]
+    assert line["success"][0] == line["success"][1]
+    assert line["max_param_diff"] <= 1e-5, line
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _two_processes(args: list[str], tmp_path) -> None:
+    """``python -m tljax sweep ARGS`` as a 2-process job on 127.0.0.1 (one CPU device each)."""
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COORDINATOR")}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "tljax", "sweep", *args, "--coordinator",
+             f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i),
+             "--no-progress"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        for i in range(2)
+    ]
+    for proc in procs:
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-3000:]
+
+
+def test_two_processes_resume_and_match_one(tmp_path):
+    """A 2-process job (jax.distributed, gloo on CPU, members split across the processes,
+    orbax checkpoints written by both) run to 50 iterations and resumed to 100 gives the
+    one-process sweep's levels and scores, and its shields to float rounding."""
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(json.dumps(SPEC))
+    out = str(tmp_path / "job")
+    common = ["--spec", str(spec_file), "--out", out, "--final-episodes", "32"]
+    _two_processes([*common, "--total-iterations", str(CHUNK)], tmp_path)
+    _two_processes([*common, "--total-iterations", str(2 * CHUNK), "--resume"], tmp_path)
+    with open(os.path.join(out, "results.json")) as f:
+        job = json.load(f)
+    assert job["processes"] == 2 and job["devices"] == 2
+    single = run_sweep(_spec_with(2 * CHUNK), str(tmp_path / "one"), progress=False,
+                       final_episodes=32)  # fmt: skip
+    for key in ("success_per_level", "level", "iterations", "updates"):
+        assert [m[key] for m in job["members"]] == [m[key] for m in single["members"]], key
+    assert [int(r["member"]) for r in _log_rows(out)] == [0, 1, 0, 1]
+    for i in range(2):
+        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
+        b, _ = checkpoint.restore_params(os.path.join(tmp_path, "one", "members", str(i)))
+        chex.assert_trees_all_close(a, b, atol=1e-5)
+
+
+def test_shipped_sweep_specs_parse():
+    """The specs ``make sweep`` and the docs name are valid sweeps."""
+    folder = os.path.join(os.path.dirname(__file__), "..", "experiments", "sweeps")
+    names = sorted(n for n in os.listdir(folder) if n.endswith(".json"))
+    assert names
+    for name in names:
+        with open(os.path.join(folder, name)) as f:
+            spec = parse_spec(json.load(f))
+        assert len(spec.members) >= 2, name
