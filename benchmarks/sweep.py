@@ -10,7 +10,11 @@ devices through ``XLA_FLAGS``) the sweep is also timed with its members split ov
 Prints JSON lines: one per mode with the summed env steps/s, the per-member seconds per
 iteration and the compile time (apart), then a ``ratio`` line.
 
+``--compile-members 1 2 4 8`` instead times only the compile of the sweep's chunk at each member
+count (seeds swept), one line each.
+
 Usage: python benchmarks/sweep.py [--env Letter-7x7] [--members 8] [--chunk 500] [--devices 2]
+       python benchmarks/sweep.py --compile-members 1 2 4 8
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import os
 import statistics
 import sys
 import time
+from functools import partial
 
 
 def parse_args() -> argparse.Namespace:
@@ -31,6 +36,8 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--warmup", type=int, default=100, help="untimed iterations first")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--devices", type=int, default=1, help="also time over this many devices")
+    parser.add_argument("--compile-members", type=int, nargs="+", default=None, metavar="M",
+                        help="instead: only the sweep's compile time at each member count")
     return parser.parse_args()
 
 
@@ -105,7 +112,29 @@ def sequential_row(spec) -> dict:
             }  # fmt: skip
 
 
+def compile_rows() -> None:
+    """The sweep chunk's compile time at each of ``--compile-members``."""
+    for members in ARGS.compile_members:
+        spec = parse_spec({"env": ARGS.env, "grid": {"seed": list(range(members))}})
+        setup = build_setup(spec.base)
+        seeds = [c.seed for c in spec.configs]
+        values = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
+        pools, axes = sweep.member_pools(setup, seeds)
+        state = jax.eval_shape(partial(sweep.init_members, setup, pool_axes=axes, seeds=seeds),
+                               values, pools)  # fmt: skip
+        t0 = time.perf_counter()
+        jax.jit(sweep.make_sweep_chunk(setup, ARGS.chunk, axes)).lower(
+            state, pools, jnp.int32(ARGS.chunk)
+        ).compile()
+        seconds = round(time.perf_counter() - t0, 1)
+        row = {"env": ARGS.env, "mode": "compile", "members": members, "compile_s": seconds}
+        print(json.dumps(row), flush=True)
+
+
 def main() -> None:
+    if ARGS.compile_members:
+        compile_rows()
+        return
     if ARGS.members % 2:
         sys.exit("--members must be even (two learning rates)")
     base = default_config(ARGS.env)

@@ -11,11 +11,12 @@ EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
 
 
 def load(name: str) -> ModuleType:
-    """The module of ``experiments/<name>.py``, as if run from there (``experiments/`` on the
-    path)."""
-    if str(EXPERIMENTS) not in sys.path:
-        sys.path.insert(0, str(EXPERIMENTS))
-    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    """The module of ``experiments/<name>.py`` (``name`` may name a subfolder,
+    ``diagnostics/maze_probes``), as if run from its folder (which goes on the path)."""
+    path = EXPERIMENTS / f"{name}.py"
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

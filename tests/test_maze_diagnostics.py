@@ -19,7 +19,7 @@ from tljax.logic.encoding import TaskState
 
 @pytest.fixture(scope="module")
 def key_split():
-    return experiment_scripts.load("maze_key_split")
+    return experiment_scripts.load("diagnostics/maze_key_split")
 
 
 def shortest_by_env(state, letter: int, max_moves: int) -> int:
@@ -62,7 +62,7 @@ def test_optimal_steps_matches_the_env(key_split):
 
 @pytest.fixture(scope="module")
 def level_failures():
-    return experiment_scripts.load("maze_level_failures")
+    return experiment_scripts.load("diagnostics/maze_level_failures")
 
 
 def test_entered_letters_rebuilt_from_positions_match_the_env(level_failures):
@@ -149,7 +149,7 @@ def test_probe_summary_bins_by_env_steps_with_an_offset(tmp_path):
     ``from_steps`` left out."""
     import csv
 
-    probes = experiment_scripts.load("maze_probes")
+    probes = experiment_scripts.load("diagnostics/maze_probes")
     rows = [  # env_steps, level, eval_success, eval_level
         (100, 1, 0.5, 1), (200, 1, -1.0, -1), (250, 1, 0.7, 1), (300, 2, 0.9, 1),
         (400, 2, 0.2, 2), (600, 2, 0.4, 2),

@@ -305,3 +305,25 @@ def test_shipped_sweep_specs_parse():
         with open(os.path.join(folder, name)) as f:
             spec = parse_spec(json.load(f))
         assert len(spec.members) >= 2, name
+
+
+def test_the_sweep_ends_once_every_member_reached_its_target(tmp_path):
+    """With ``target_success``, the sweep stops after the chunk in which the last member first
+    reaches it, read independently from the log (the members start in the mixed phase, where
+    the early stop judges, with a target any success passes), and not at the budget."""
+    base = {**TINY.to_dict(), "start_level": TINY.top_level + 1, "target_success": 1e-6,
+            "target_window": 1, "total_iterations": 8 * CHUNK}  # fmt: skip
+    spec = parse_spec({"base": base, "grid": {"seed": [0, 1]}})
+    out = str(tmp_path / "out")
+    results = run_sweep(spec, out, progress=False, final_episodes=16)
+    first = {}
+    for row in _log_rows(out):
+        judged = int(row["eval_level"]) == TINY.top_level and float(row["eval_success"]) > 0
+        if judged and int(row["member"]) not in first:
+            first[int(row["member"])] = int(row["iteration"])
+    assert sorted(first) == [0, 1]
+    assert results["stopped_early"]
+    assert [m["first_at_target"] for m in results["members"]] == [first[0], first[1]]
+    last = max(first.values())
+    assert last < 8 * CHUNK
+    assert [m["iterations"] for m in results["members"]] == [last, last]

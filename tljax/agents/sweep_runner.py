@@ -302,7 +302,8 @@ def plot_curves(log_path: str, png_path: str) -> bool:
         ax_level.plot([int(r["env_steps"]) for r in mine], [int(r["level"]) for r in mine])
     ax_eval.set(xlabel="env steps", ylabel="in-loop eval success", ylim=(0, 1.02))
     ax_level.set(xlabel="env steps", ylabel="curriculum level")
-    ax_eval.legend(fontsize="small")
+    if ax_eval.lines:  # no evaluation yet in a short sweep: nothing to label
+        ax_eval.legend(fontsize="small")
     fig.tight_layout()
     fig.savefig(png_path, dpi=100)
     plt.close(fig)

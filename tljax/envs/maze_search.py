@@ -2,7 +2,8 @@
 breadth-first search over (position, held keys, opened doors, path pointers), giving the fewest
 moves that satisfy a task (:func:`steps_to_satisfy`, host side), and whether a task's next
 letters all lie behind locked doors (:func:`next_letter_behind_door`, jittable). Used by the
-Maze diagnostics in ``experiments/`` (``maze_key_split.py``, ``maze_level_failures.py``)."""
+Maze diagnostics in ``experiments/diagnostics/`` (``maze_key_split.py``,
+``maze_level_failures.py``)."""
 
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ passed. Runs are compared by env steps, not wall time (the CPU was shared). ``--
 NAME=STEPS`` adds STEPS to that run's env steps, for a run warm-started (``--init-params``) from
 a shield trained for STEPS, whose own count starts at 0; ``--from-steps`` drops rows before it.
 
-Usage: python experiments/maze_probes.py NAME=LOG.csv [NAME=LOG.csv ...] [--bin 250000]
+Usage: python experiments/diagnostics/maze_probes.py NAME=LOG.csv [NAME=LOG.csv ...] [--bin 250000]
        [--offset NAME=STEPS ...] [--from-steps 0]
 """
 

@@ -30,8 +30,10 @@ line with:
 ``--any-paths`` draws the paths from all of them, not only the held-out ones (when the run's config
 holds some out), to tell a failure to generalise from one of the task's length.
 
-Usage: python experiments/maze_level_failures.py RUN_DIR [--level 5] [--episodes 1000] [--seed 7]
-       [--value-episodes 300] [--any-paths]
+Usage::
+
+    python experiments/diagnostics/maze_level_failures.py RUN_DIR [--level 5] \\
+        [--episodes 1000] [--seed 7] [--value-episodes 300] [--any-paths]
 """
 
 from __future__ import annotations

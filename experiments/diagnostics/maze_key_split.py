@@ -9,7 +9,7 @@ that opened a door, and that ended next to a locked door or next to a key still 
 agent's last cell's four neighbours), and the success rate by the task's optimal number of moves
 (breadth-first search over position, held keys and opened doors). Prints one JSON line.
 
-Usage: python experiments/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123]
+Usage: python experiments/diagnostics/maze_key_split.py RUN_DIR [--episodes 512] [--seed 123]
 """
 
 from __future__ import annotations

@@ -10,7 +10,9 @@ of a deterministic policy whose Q-values rank actions the wrong way round. The p
 shield's (``Trainer.rollout``): with the run's ``mask_blocked_actions`` it never stands still.
 Prints one JSON line per row.
 
-Usage: python experiments/maze_eval_gap.py RUN_DIR [--level 2] [--episodes 512] [--seed 7]
+Usage::
+
+    python experiments/diagnostics/maze_eval_gap.py RUN_DIR [--level 2] [--episodes 512] [--seed 7]
 """
 
 from __future__ import annotations
