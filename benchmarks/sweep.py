@@ -10,8 +10,8 @@ devices through ``XLA_FLAGS``) the sweep is also timed with its members split ov
 Prints JSON lines: one per mode with the summed env steps/s, the per-member seconds per
 iteration and the compile time (apart), then a ``ratio`` line.
 
-``--compile-members 1 2 4 8`` instead times only the compile of the sweep's chunk at each member
-count (seeds swept), one line each.
+``--compile-members 1 2 4 8`` instead times only the compile of
+the sweep's chunk at each member count (seeds swept), one line each.
 
 Usage: python benchmarks/sweep.py [--env Letter-7x7] [--members 8] [--chunk 500] [--devices 2]
        python benchmarks/sweep.py --compile-members 1 2 4 8
@@ -152,8 +152,11 @@ def main() -> None:
     for row in rows:
         print(json.dumps({**common, **row}), flush=True)
     by_mode = {row["mode"]: row["env_steps_per_s"] for row in rows}
-    ratio = {"sweep_over_sequential": round(by_mode["sweep_1dev"] / by_mode["sequential"], 3)}
-    if ARGS.devices > 1:
+    ratio = {
+        f"{mode}_over_sequential": round(speed / by_mode["sequential"], 3)
+        for mode, speed in by_mode.items() if mode.startswith("sweep")
+    }  # fmt: skip
+    if ARGS.devices > 1:  # the same sweep over several devices against one
         ratio[f"{ARGS.devices}dev_over_1dev"] = round(
             by_mode[f"sweep_{ARGS.devices}dev"] / by_mode["sweep_1dev"], 3
         )

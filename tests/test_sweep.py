@@ -327,3 +327,21 @@ def test_the_sweep_ends_once_every_member_reached_its_target(tmp_path):
     last = max(first.values())
     assert last < 8 * CHUNK
     assert [m["iterations"] for m in results["members"]] == [last, last]
+
+
+def test_cpu_devices_flag_presents_the_cores_as_devices(tmp_path):
+    """``--cpu-devices 2`` gives JAX two CPU devices (set before any is used); 0 is refused."""
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"base": TINY.to_dict(), "grid": {"hidden": [16, 32]}}))
+    code = (
+        "import jax; from tljax.__main__ import main; "
+        f"rc = main(['sweep', '--spec', {str(spec)!r}, '--cpu-devices', '2']); "
+        "print(rc, jax.device_count())"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert done.stdout.split() == ["2", "2"], done.stderr[-2000:]
+    from tljax.__main__ import main
+
+    assert main(["sweep", "--spec", str(spec), "--cpu-devices", "0"]) == 2

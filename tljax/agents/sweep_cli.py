@@ -26,6 +26,9 @@ def register(subparsers) -> None:
     s.add_argument("--minutes", type=float, default=None, help="training wall-clock budget")
     s.add_argument("--devices", type=int, default=None,
                    help="split the members over this many devices (default: all JAX sees)")
+    s.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="on a CPU backend, present its cores as N devices (jax_num_cpu_devices), "
+                        "so that --devices can split the members over them")
     s.add_argument("--final-episodes", type=int, default=500)
     s.add_argument("--no-progress", action="store_true", help="hide the tqdm bar")
     job = s.add_argument_group(
@@ -45,6 +48,13 @@ def run(args: argparse.Namespace) -> int:
     from tljax.agents.sweep_runner import run_sweep
     from tljax.agents.sweep_spec import read_spec
 
+    if args.cpu_devices is not None:
+        if args.cpu_devices < 1:
+            print(f"sweep: --cpu-devices must be >= 1, got {args.cpu_devices}", file=sys.stderr)
+            return 2
+        import jax
+
+        jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is used
     overrides = {}
     if args.total_iterations is not None:
         overrides["total_iterations"] = args.total_iterations
