@@ -20,7 +20,8 @@ import tempfile
 import time
 
 from tljax.agents.online_config import OnlineConfig
-from tljax.agents.online_loop import refit, run_online
+from tljax.agents.online_loop import run_online
+from tljax.agents.online_refit import refit
 from tljax.feedback import read_labels
 
 SHIELDS = {"Letter-7x7": "pretrained/letter-shield", "Maze-11x11": "pretrained/maze-shield"}

@@ -25,7 +25,8 @@ from tljax.__main__ import main
 from tljax.agents import checkpoint
 from tljax.agents.online import choose_q, letters_to_go, make_online, shaping_reward
 from tljax.agents.online_config import OnlineConfig
-from tljax.agents.online_loop import best_subset, refit, run_online
+from tljax.agents.online_loop import run_online
+from tljax.agents.online_refit import best_subset, refit
 from tljax.agents.policy import greedy, load_shield
 from tljax.feedback import read_labels
 from tljax.feedback.oracles import PROMPT

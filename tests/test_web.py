@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 from tljax.agents.online_config import OnlineConfig
-from tljax.agents.online_loop import HostState, Labeller, run_online
+from tljax.agents.online_labels import Labeller
+from tljax.agents.online_loop import HostState, run_online
 from tljax.feedback import Episode, LabelsWriter, WebOracle, read_labels
 from tljax.feedback import labels as labels_module
 from tljax.feedback.web import TOKEN_HEADER

@@ -30,23 +30,18 @@ import numpy as np
 from tljax.agents import checkpoint
 from tljax.agents.online import make_online, online_env
 from tljax.agents.online_config import ONLINE_HOST_FIELDS, OnlineConfig
+from tljax.agents.online_labels import PERSON_ORACLES, Labeller, make_oracle, parse_oracle
+from tljax.agents.online_refit import parse_constraint, refit
 from tljax.agents.policy import load_shield
 from tljax.feedback import (
-    SETTLED,
     Episode,
-    FileOracle,
-    LabelRecord,
     LabelsWriter,
-    SimulatedOracle,
-    TerminalOracle,
-    VersionSpace,
     WebOracle,
     ascii_episode,
     episode_frames,
     read_labels,
 )
-from tljax.learn import fit_mta
-from tljax.logic import MTA, encode, equivalent, is_subsequence
+from tljax.logic import MTA, encode, equivalent
 
 ALPHABET = "abcdefghijklmnopqrstuvwxyz"
 LOG_FIELDS = (
@@ -102,22 +97,6 @@ class HostState:
     chunk_s: float = 0.0
 
 
-PERSON_ORACLES = ("terminal", "web")  # a resumed run may change one for the other
-
-
-def parse_oracle(spec: str) -> tuple[str, str | None]:
-    """``"simulated"``, ``"terminal"``, ``"web"`` or ``"file:PATH"`` as ``(kind, path)``.
-
-    Raises:
-        ValueError: any other text.
-    """
-    if spec in ("simulated", *PERSON_ORACLES):
-        return spec, None
-    if spec.startswith("file:") and len(spec) > len("file:"):
-        return "file", spec[len("file:") :]
-    raise ValueError(f"--oracle must be simulated, terminal, web or file:PATH, got {spec!r}")
-
-
 def decided_since_refit(host: HostState) -> int:
     """Episodes answered or settled since the last refit: a refit is due after ``refit_every``
     of them (and needs a new answer). With ``--query all`` nothing is settled, so this counts
@@ -151,83 +130,6 @@ def run_progress(host: HostState, config: OnlineConfig, violations: list[bool],
     }  # fmt: skip
 
 
-def parse_constraint(text: str, alphabet: str, max_paths: int, max_depth: int, env: Any,
-                     env_params: Any) -> MTA:
-    """The true constraint, checked against the env.
-
-    Raises:
-        ValueError: bad syntax or an unknown letter (named), the empty constraint, too many or
-            too long paths, or (Maze) a path through the letter the env rewards.
-    """
-    truth = MTA.parse(text, alphabet, max_depth=max_depth, max_paths=max_paths)
-    if not truth.paths:
-        raise ValueError("--constraint is 'false': no trace could satisfy it")
-    target = getattr(env_params, "target_letter", None)
-    if target is not None and int(target) >= 0:
-        letter = alphabet[int(target)]
-        if any(letter in path for path in truth.paths):
-            raise ValueError(
-                f"--constraint mentions {letter!r}, the letter whose entering {env.name} rewards; "
-                "the env reward must not be part of the constraint"
-            )
-    return truth
-
-
-def best_subset(mta: MTA, traces: list[str], labels: list[bool], max_paths: int) -> MTA:
-    """An MTA of at most ``max_paths`` of ``mta``'s paths, chosen greedily for training accuracy
-    (used when a learned MTA does not fit the encoding)."""
-    chosen: list[str] = []
-    labels_arr = np.asarray(labels, bool)
-    covers = {p: np.array([is_subsequence(p, t) for t in traces]) for p in mta.paths}
-    covered = np.zeros(len(traces), bool)
-    for _ in range(max_paths):
-        best, best_acc = None, float(np.mean(covered == labels_arr))
-        for path in mta.paths:
-            if path in chosen:
-                continue
-            acc = float(np.mean((covered | covers[path]) == labels_arr))
-            if acc > best_acc:
-                best, best_acc = path, acc
-        if best is None:
-            break
-        chosen.append(best)
-        covered |= covers[best]
-    return MTA.from_paths(chosen, mta.alphabet, max_depth=mta.max_depth, max_paths=max_paths)
-
-
-def refit(
-    traces: list[str], labels: list[bool], alphabet: str, config: OnlineConfig, index: int,
-    horizon: int, max_depth: int,
-) -> tuple[MTA, bool]:
-    """``phi_hat`` from all answers so far, and whether it had to be cut to fit the encoding.
-
-    Without a positive answer the learned constraint is ``false`` (nothing to follow).
-    """
-    if not any(labels):
-        return MTA.from_paths([], alphabet, max_depth=max_depth), False
-    result = fit_mta(
-        traces, labels, alphabet, max_depth=config.learner_max_depth, method=config.learner,
-        noise=config.label_noise, key=config.seed * 1_000_003 + index,
-        max_trace_len=max(horizon, 1),
-    )  # fmt: skip
-    if len(result.mta.paths) <= config.max_paths:
-        fitted = MTA.from_paths(
-            result.mta.paths, alphabet, max_depth=max_depth, max_paths=config.max_paths
-        )
-        return fitted, False
-    return best_subset(result.mta, traces, labels, config.max_paths), True
-
-
-def _make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, alphabet: str,
-                 input_fn: Callable[[str], str] | None):
-    """The oracle of ``kind``, except ``web`` (its server starts later, see run_online)."""
-    if kind == "simulated":
-        return SimulatedOracle(truth, noise=config.label_noise, seed=config.seed)
-    if kind == "file":
-        return FileOracle(path, alphabet)
-    return TerminalOracle(input_fn=input_fn or input)
-
-
 def _read_log(path: str, episodes: int) -> tuple[list[dict], float]:
     """The first ``episodes`` rows of a log (rewritten without the rest) and its last wall_s."""
     with open(path, newline="") as f:
@@ -237,89 +139,6 @@ def _read_log(path: str, episodes: int) -> tuple[list[dict], float]:
         writer.writeheader()
         writer.writerows(rows)
     return rows, float(rows[-1]["wall_s"]) if rows else 0.0
-
-
-class Labeller:
-    """Decides, episode by episode, who labels it: the oracle, the query rule, or nobody.
-
-    Holds the answers so far (the learner's data, in episode order), the episodes answered
-    before a crash that are reused instead of asked again, and with ``query="uncertain"`` the
-    :class:`~tljax.feedback.VersionSpace` of the answers.
-
-    Args:
-        config: the run's config (query, budget, cap).
-        oracle: the oracle (``label(Episode)`` and ``source``).
-        records: the labels file's records (the last record of an episode counts).
-        episodes: episodes already processed (the checkpoint's count).
-        alphabet: the letters.
-        writer: where new records are appended.
-    """
-
-    def __init__(self, config: OnlineConfig, oracle: Any, records: list[LabelRecord],
-                 episodes: int, alphabet: str, writer: LabelsWriter):
-        self.config, self.oracle, self.alphabet, self.writer = config, oracle, alphabet, writer
-        latest = {r.episode: r for r in records if r.episode >= 0}
-        answered = [latest[e] for e in sorted(latest) if e < episodes]
-        answered = [r for r in answered if r.label is not None and r.source != SETTLED]
-        self.pending = {e: r for e, r in latest.items() if e >= episodes}
-        self.traces = [r.trace for r in answered]
-        self.labels = [bool(r.label) for r in answered]
-        self.space = None
-        if config.query != "all":
-            noisy = config.label_noise > 0
-            self.space = VersionSpace(len(alphabet), config.learner_max_depth,
-                                      margin=2 if noisy else 1)  # fmt: skip
-            for trace, label in zip(self.traces, self.labels, strict=True):
-                self.space.add(self._indices(trace), label)
-
-    def _indices(self, trace: str) -> np.ndarray:
-        return np.array([self.alphabet.index(c) for c in trace], np.int64)
-
-    def _record(self, record: LabelRecord) -> LabelRecord:
-        """``record``, appended unless the file already holds it from before a crash."""
-        before = self.pending.pop(record.episode, None)
-        if before is not None and before.trace == record.trace and (
-            (before.source == SETTLED) == (record.source == SETTLED)
-        ):
-            return before
-        self.writer.append(record)
-        return record
-
-    def label(self, episode: Episode, host: HostState, may_ask: bool) -> tuple[bool, str]:
-        """Labels one finished episode; returns ``(asked, label text)`` for the log, where the
-        text is ``"1"`` / ``"0"`` for an answer or a settled label, ``""`` for none or a skip."""
-        config = self.config
-        if not may_ask:
-            return False, ""
-        if config.label_budget is not None and host.answers >= config.label_budget:
-            return False, ""
-        if self.space is not None:
-            settled = self.space.settled(self._indices(episode.trace))
-            if settled is None and config.query == "occam":
-                settled = self.space.occam_settled(self._indices(episode.trace))
-            if settled is not None:
-                self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
-                host.settled += 1
-                return False, str(int(settled))
-        before = self.pending.get(episode.episode)
-        if before is not None and before.trace == episode.trace and before.source != SETTLED:
-            record = self._record(before)  # answered before a crash: not asked again
-        else:
-            answer = self.oracle.label(episode)
-            record = self._record(
-                LabelRecord(episode.episode, episode.trace, answer, self.oracle.source)
-            )
-            self.oracle.recorded(record)  # on disk: the web page may show the next episode
-        host.asked += 1
-        host.asked_in_window += 1
-        if record.label is None:
-            return True, ""
-        self.traces.append(episode.trace)
-        self.labels.append(bool(record.label))
-        if self.space is not None:
-            self.space.add(self._indices(episode.trace), bool(record.label))
-        host.answers += 1
-        return True, str(int(record.label))
 
 
 def run_online(
@@ -380,7 +199,7 @@ def run_online(
     # server starts only once the run's input has been checked.
     oracle_impl = None
     if kind != "web":
-        oracle_impl = _make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
+        oracle_impl = make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     labels_path = os.path.join(out_dir, "labels.jsonl")
     log_path = os.path.join(out_dir, "log.csv")

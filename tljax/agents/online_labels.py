@@ -1,0 +1,138 @@
+"""Who labels each finished episode of the online phase: the oracle, the query rule, or nobody.
+
+:func:`parse_oracle` and :func:`make_oracle` turn ``--oracle`` into an oracle;
+:class:`Labeller` holds the answers so far (the learner's data) and asks, settles (``--query
+uncertain``: the :class:`~tljax.feedback.VersionSpace` of the answers already implies the label)
+or skips each episode, appending every record to the labels file.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from tljax.agents.online_config import OnlineConfig
+from tljax.feedback import (
+    SETTLED,
+    Episode,
+    FileOracle,
+    LabelRecord,
+    LabelsWriter,
+    SimulatedOracle,
+    TerminalOracle,
+    VersionSpace,
+)
+from tljax.logic import MTA
+
+if TYPE_CHECKING:
+    from tljax.agents.online_loop import HostState
+
+PERSON_ORACLES = ("terminal", "web")  # a resumed run may change one for the other
+
+
+def parse_oracle(spec: str) -> tuple[str, str | None]:
+    """``"simulated"``, ``"terminal"``, ``"web"`` or ``"file:PATH"`` as ``(kind, path)``.
+
+    Raises:
+        ValueError: any other text.
+    """
+    if spec in ("simulated", *PERSON_ORACLES):
+        return spec, None
+    if spec.startswith("file:") and len(spec) > len("file:"):
+        return "file", spec[len("file:") :]
+    raise ValueError(f"--oracle must be simulated, terminal, web or file:PATH, got {spec!r}")
+
+
+def make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, alphabet: str,
+                 input_fn: Callable[[str], str] | None):
+    """The oracle of ``kind``, except ``web`` (its server starts later, see run_online)."""
+    if kind == "simulated":
+        return SimulatedOracle(truth, noise=config.label_noise, seed=config.seed)
+    if kind == "file":
+        return FileOracle(path, alphabet)
+    return TerminalOracle(input_fn=input_fn or input)
+
+
+class Labeller:
+    """Decides, episode by episode, who labels it: the oracle, the query rule, or nobody.
+
+    Holds the answers so far (the learner's data, in episode order), the episodes answered
+    before a crash that are reused instead of asked again, and with ``query="uncertain"`` the
+    :class:`~tljax.feedback.VersionSpace` of the answers.
+
+    Args:
+        config: the run's config (query, budget, cap).
+        oracle: the oracle (``label(Episode)`` and ``source``).
+        records: the labels file's records (the last record of an episode counts).
+        episodes: episodes already processed (the checkpoint's count).
+        alphabet: the letters.
+        writer: where new records are appended.
+    """
+
+    def __init__(self, config: OnlineConfig, oracle: Any, records: list[LabelRecord],
+                 episodes: int, alphabet: str, writer: LabelsWriter):
+        self.config, self.oracle, self.alphabet, self.writer = config, oracle, alphabet, writer
+        latest = {r.episode: r for r in records if r.episode >= 0}
+        answered = [latest[e] for e in sorted(latest) if e < episodes]
+        answered = [r for r in answered if r.label is not None and r.source != SETTLED]
+        self.pending = {e: r for e, r in latest.items() if e >= episodes}
+        self.traces = [r.trace for r in answered]
+        self.labels = [bool(r.label) for r in answered]
+        self.space = None
+        if config.query != "all":
+            noisy = config.label_noise > 0
+            self.space = VersionSpace(len(alphabet), config.learner_max_depth,
+                                      margin=2 if noisy else 1)  # fmt: skip
+            for trace, label in zip(self.traces, self.labels, strict=True):
+                self.space.add(self._indices(trace), label)
+
+    def _indices(self, trace: str) -> np.ndarray:
+        return np.array([self.alphabet.index(c) for c in trace], np.int64)
+
+    def _record(self, record: LabelRecord) -> LabelRecord:
+        """``record``, appended unless the file already holds it from before a crash."""
+        before = self.pending.pop(record.episode, None)
+        if before is not None and before.trace == record.trace and (
+            (before.source == SETTLED) == (record.source == SETTLED)
+        ):
+            return before
+        self.writer.append(record)
+        return record
+
+    def label(self, episode: Episode, host: HostState, may_ask: bool) -> tuple[bool, str]:
+        """Labels one finished episode; returns ``(asked, label text)`` for the log, where the
+        text is ``"1"`` / ``"0"`` for an answer or a settled label, ``""`` for none or a skip."""
+        config = self.config
+        if not may_ask:
+            return False, ""
+        if config.label_budget is not None and host.answers >= config.label_budget:
+            return False, ""
+        if self.space is not None:
+            settled = self.space.settled(self._indices(episode.trace))
+            if settled is None and config.query == "occam":
+                settled = self.space.occam_settled(self._indices(episode.trace))
+            if settled is not None:
+                self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
+                host.settled += 1
+                return False, str(int(settled))
+        before = self.pending.get(episode.episode)
+        if before is not None and before.trace == episode.trace and before.source != SETTLED:
+            record = self._record(before)  # answered before a crash: not asked again
+        else:
+            answer = self.oracle.label(episode)
+            record = self._record(
+                LabelRecord(episode.episode, episode.trace, answer, self.oracle.source)
+            )
+            self.oracle.recorded(record)  # on disk: the web page may show the next episode
+        host.asked += 1
+        host.asked_in_window += 1
+        if record.label is None:
+            return True, ""
+        self.traces.append(episode.trace)
+        self.labels.append(bool(record.label))
+        if self.space is not None:
+            self.space.add(self._indices(episode.trace), bool(record.label))
+        host.answers += 1
+        return True, str(int(record.label))
