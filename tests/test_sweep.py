@@ -14,13 +14,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shield_tiny import CHUNK, TINY
 
 from tljax.agents import checkpoint, sweep
 from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import make_train
 from tljax.agents.sweep_runner import run_sweep
-from tljax.agents.sweep_spec import parse_spec
+from tljax.agents.sweep_spec import SWEEPABLE, parse_spec
 from tljax.agents.train_setup import build_setup
 
 # Member 0 is TINY itself; member 1 differs in the seed, the learning rate and the discount.
@@ -187,6 +189,25 @@ def test_sweep_outputs_and_exact_resume(tmp_path):
     assert 0.0 <= scored["success_rate"] <= 1.0
 
 
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--devices", "3"], "--devices must be in 1..1"),
+        (["--final-episodes", "0"], "--final-episodes must be >= 1"),
+        (["--total-iterations", "0"], "'total_iterations' must be positive"),
+        (["--minutes", "-1"], "'minutes' must be positive"),
+    ],
+)
+def test_cli_refuses_bad_numbers_before_compiling(tmp_path, capsys, flags, message):
+    from tljax.__main__ import main
+
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps(SPEC))
+    assert main(["sweep", "--spec", str(spec), "--out", str(tmp_path / "out"), *flags]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_cli_refuses_a_shape_field_before_compiling(tmp_path, capsys):
     from tljax.__main__ import main
 
@@ -200,15 +221,13 @@ def test_cli_refuses_a_shape_field_before_compiling(tmp_path, capsys):
 
 
 TWO_DEVICES = """
-import json, sys
+import json
 import jax, numpy as np
-sys.path.insert(0, {tests!r})
-from test_sweep import SPEC
 from tljax.agents import checkpoint
 from tljax.agents.sweep_runner import run_sweep
-from tljax.agents.sweep_spec import parse_spec
+from tljax.agents.sweep_spec import SWEEPABLE, parse_spec
 assert jax.device_count() == 2, jax.devices()
-spec = parse_spec(SPEC, {{"total_iterations": 100}})
+spec = parse_spec(json.loads({spec!r}), {{"total_iterations": 100}})
 out = {{}}
 for devices in (1, 2):
     res = run_sweep(spec, {root!r} + f"/d{{devices}}", devices=devices, progress=False,
@@ -232,10 +251,9 @@ def test_two_forced_devices_match_one(tmp_path):
     """The members split over two CPU devices (``shard_map``) train as on one: the same levels
     and final scores, parameters equal to float rounding (each device vectorises its half of
     the members, one device all of them, so XLA may order a reduction differently)."""
-    tests = os.path.dirname(os.path.abspath(__file__))
     env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")
            + " --xla_force_host_platform_device_count=2"}  # fmt: skip
-    script = TWO_DEVICES.format(tests=tests, root=str(tmp_path))
+    script = TWO_DEVICES.format(spec=json.dumps(SPEC), root=str(tmp_path))
     done = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
@@ -345,3 +363,34 @@ def test_cpu_devices_flag_presents_the_cores_as_devices(tmp_path):
     from tljax.__main__ import main
 
     assert main(["sweep", "--spec", str(spec), "--cpu-devices", "0"]) == 2
+
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers(-3, 3) | st.floats(-2, 2) | st.text(max_size=4),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
+                                                                 max_size=2),
+    max_leaves=6,
+)  # fmt: skip
+_fields = st.sampled_from([*SWEEPABLE, "num_envs", "loss", "eval_every", "nope"])
+_axes = st.dictionaries(_fields, st.lists(_json | st.floats(0.01, 0.99), max_size=3), max_size=2)
+_specs = st.fixed_dictionaries({}, optional={
+    "env": _json | st.sampled_from(["Letter-7x7", "Toy-4x4-3", "Maze-11x11"]),
+    "preset": _json | st.sampled_from(["letter", "maze"]),
+    "base": st.dictionaries(_fields, _json, max_size=3) | _json,
+    "grid": _axes | _json,
+    "zip": _axes | _json,
+    "extra": _json,
+})  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(_specs)
+def test_any_spec_parses_or_is_a_value_error(spec):
+    """Whatever JSON a spec holds, parsing it succeeds or raises a ValueError (a message, not a
+    TypeError or KeyError from inside)."""
+    try:
+        parsed = parse_spec(spec)
+    except ValueError as error:
+        assert str(error)
+    else:
+        assert len(parsed.configs) == len(parsed.members) >= 1

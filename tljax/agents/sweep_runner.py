@@ -90,11 +90,14 @@ def run_sweep(
         The results dict also written to ``results.json``.
 
     Raises:
-        ValueError: a fresh sweep into an ``out_dir`` holding checkpoints; ``resume`` with a
-            checkpoint of another sweep; a device count that does not divide the members.
+        ValueError: ``final_episodes < 1``; a fresh sweep into an ``out_dir`` holding
+            checkpoints; ``resume`` with a checkpoint of another sweep; a device count that does
+            not divide the members.
     """
     from tqdm import tqdm
 
+    if final_episodes < 1:
+        raise ValueError(f"--final-episodes must be >= 1, got {final_episodes}")
     base, num_members = spec.base, len(spec.members)
     primary = distributed.is_primary()
     ckpt_dir = os.path.join(out_dir, "checkpoints")

@@ -117,18 +117,20 @@ def parse_spec(spec: dict[str, Any], overrides: dict[str, Any] | None = None) ->
     unknown = sorted(set(spec) - set(SPEC_KEYS))
     if unknown:
         raise ValueError(f"unknown sweep spec key(s) {', '.join(unknown)}; known: {SPEC_KEYS}")
-    env = spec.get("env")
-    if spec.get("preset") is not None:
-        base = read_preset(spec["preset"])[0]
+    env, preset, values = spec.get("env"), spec.get("preset"), spec.get("base", {})
+    for key, value in (("env", env), ("preset", preset)):
+        if value is not None and not isinstance(value, str):
+            raise ValueError(f"sweep spec {key!r} must be a string, got {value!r}")
+    if not isinstance(values, dict):
+        raise ValueError(f"sweep spec 'base' must be an object of config fields, got {values!r}")
+    if preset is not None:
+        base = read_preset(preset)[0]
         if env is not None and env != base.env:
             raise ValueError(
-                f"sweep spec 'env' {env!r} differs from preset {spec['preset']!r}'s {base.env!r}"
+                f"sweep spec 'env' {env!r} differs from preset {preset!r}'s {base.env!r}"
             )
     else:
         base = default_config(env or "Letter-7x7")
-    values = dict(spec.get("base") or {})
-    if not isinstance(spec.get("base", {}), dict):
-        raise ValueError("sweep spec 'base' must be an object of config fields")
     base = PretrainConfig.from_dict({**base.to_dict(), **values, **(overrides or {})})
     grid, zipped = _value_lists(spec.get("grid"), "grid"), _value_lists(spec.get("zip"), "zip")
     swept = set(grid) | set(zipped)
