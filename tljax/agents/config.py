@@ -111,17 +111,9 @@ class PretrainConfig:
     target_window: int = 4
 
     def __post_init__(self):
-        self._check_types()
-        strides = self.conv_strides
-        if (
-            not isinstance(strides, (tuple, list))
-            or len(strides) != 2
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in strides)
-        ):
-            raise ValueError(
-                f"config field 'conv_strides' must be two positive ints, got {strides!r}"
-            )
-        object.__setattr__(self, "conv_strides", tuple(strides))  # JSON gives a list
+        # mixed_learning_rate_from_level has its own check (type and range) below
+        check_field_types(self, skip=("mixed_learning_rate_from_level",))
+        object.__setattr__(self, "conv_strides", checked_strides(self.conv_strides))
         positive = (
             "num_envs", "max_episode_steps", "max_paths", "max_depth", "buffer_capacity",
             "batch_size", "updates_per_iteration", "n_step", "eval_every", "eval_episodes",
@@ -213,29 +205,6 @@ class PretrainConfig:
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"config field 'gamma' must be in [0, 1], got {self.gamma}")
         self._check_ranges()
-
-    def _check_types(self) -> None:
-        """Each field's type (JSON and flags give strings, floats for ints, bools for numbers)."""
-        for field in dataclasses.fields(self):
-            value, kind = getattr(self, field.name), field.type
-            optional = "None" in kind
-            if (value is None and optional) or field.name == "mixed_learning_rate_from_level":
-                continue  # the latter has its own check (type and range) below
-            if kind.startswith("int"):
-                ok = isinstance(value, int) and not isinstance(value, bool)
-                want = "an integer"
-            elif kind.startswith("float"):
-                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-                want = "a number"
-            elif kind == "bool":
-                ok, want = isinstance(value, bool), "true or false"
-            elif kind == "str":
-                ok, want = isinstance(value, str), "a string"
-            else:  # tuples, checked with their meaning below
-                continue
-            if not ok:
-                none = " or null" if optional else ""
-                raise ValueError(f"config field {field.name!r} must be {want}{none}, got {value!r}")
 
     def _check_ranges(self) -> None:
         """The ranges the fields above the structural checks do not cover."""
@@ -330,6 +299,47 @@ class PretrainConfig:
     def replace(self, **changes: Any) -> PretrainConfig:
         """A copy with some fields changed (the original is never mutated)."""
         return dataclasses.replace(self, **changes)
+
+
+def check_field_types(config: Any, skip: tuple[str, ...] = ()) -> None:
+    """Raises ValueError naming the first field of a config dataclass whose value has the wrong
+    type (JSON and flags give strings, floats for ints, bools for numbers); tuple fields are
+    checked with their meaning by the config itself."""
+    for field in dataclasses.fields(config):
+        value, kind = getattr(config, field.name), str(field.type)
+        optional = "None" in kind
+        if (value is None and optional) or field.name in skip:
+            continue
+        if kind.startswith("int"):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+            want = "an integer"
+        elif kind.startswith("float"):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            want = "a number"
+        elif kind == "bool":
+            ok, want = isinstance(value, bool), "true or false"
+        elif kind == "str":
+            ok, want = isinstance(value, str), "a string"
+        else:
+            continue
+        if not ok:
+            none = " or null" if optional else ""
+            raise ValueError(f"config field {field.name!r} must be {want}{none}, got {value!r}")
+
+
+def checked_strides(strides: Any) -> tuple[int, int]:
+    """``conv_strides`` as a tuple (JSON gives a list).
+
+    Raises:
+        ValueError: not two positive ints.
+    """
+    if (
+        not isinstance(strides, (tuple, list))
+        or len(strides) != 2
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in strides)
+    ):
+        raise ValueError(f"config field 'conv_strides' must be two positive ints, got {strides!r}")
+    return tuple(strides)
 
 
 def with_ablation(config: PretrainConfig, ablation: str) -> PretrainConfig:

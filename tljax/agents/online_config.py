@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from tljax.agents.config import from_fields
+from tljax.agents.config import check_field_types, checked_strides, from_fields
 
 METHODS = ("proposed", "reward-shaping", "naive-shield", "known")
 LEARNERS = ("tlnn", "ilp")
@@ -79,13 +79,14 @@ class OnlineConfig:
     checkpoint_every: int = 20  # chunks
 
     def __post_init__(self):
+        check_field_types(self)
         if self.method not in METHODS:
             raise ValueError(f"config field 'method' must be one of {METHODS}, got {self.method!r}")
         if self.learner not in LEARNERS:
             raise ValueError(
                 f"config field 'learner' must be one of {LEARNERS}, got {self.learner!r}"
             )
-        object.__setattr__(self, "conv_strides", tuple(self.conv_strides))
+        object.__setattr__(self, "conv_strides", checked_strides(self.conv_strides))
         positive = (
             "num_envs", "max_episode_steps", "max_paths", "buffer_capacity", "batch_size",
             "updates_per_iteration", "epsilon_decay_iterations", "obs_features", "hidden",

@@ -1,0 +1,63 @@
+"""Property tests over what a user types or writes: constraint text, ``learn``'s JSONL lines, a
+``--config`` object for ``pretrain`` and for ``online``. Each is accepted or refused with a
+ValueError that says something, never another exception from inside."""
+
+import json
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tljax.agents.config import PretrainConfig
+from tljax.agents.online_config import OnlineConfig
+from tljax.learn.cli import read_labelled
+from tljax.logic import MTA
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers(-5, 70000) | st.floats(-3, 3) | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
+                                                                 max_size=2),
+    max_leaves=6,
+)  # fmt: skip
+
+
+def _accepted_or_refused(fn, *args):
+    try:
+        return fn(*args)
+    except ValueError as error:
+        assert str(error), "a ValueError without a message"
+        return None
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.text(alphabet="abcxyz|&()F !,_-", max_size=16))
+def test_constraint_text(text):
+    mta = _accepted_or_refused(MTA.parse, text, "abcdef")
+    if mta is not None:
+        assert all(set(path) <= set("abcdef") for path in mta.paths)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.text(max_size=12), _json.map(json.dumps)), max_size=4))
+def test_learn_jsonl_lines(lines):
+    got = _accepted_or_refused(read_labelled, lines)
+    if got is not None:
+        traces, labels = got
+        assert len(traces) == len(labels)
+
+
+_pretrain_fields = st.sampled_from([f for f in PretrainConfig.__dataclass_fields__] + ["nope"])
+_online_fields = st.sampled_from([f for f in OnlineConfig.__dataclass_fields__] + ["nope"])
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.dictionaries(_pretrain_fields, _json, max_size=3))
+def test_pretrain_config_object(values):
+    config = _accepted_or_refused(PretrainConfig.from_dict, values)
+    if config is not None:
+        assert PretrainConfig.from_dict(config.to_dict()) == config  # a valid config round-trips
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.dictionaries(_online_fields, _json, max_size=3))
+def test_online_config_object(values):
+    _accepted_or_refused(OnlineConfig.from_dict, values)
