@@ -161,3 +161,13 @@ def test_observation_cnn_strides(strides, cells):
     chex.assert_shape(cnn.apply(params, obs), (2, 8))
     with pytest.raises(ValueError, match="strides"):
         ObservationCNN(strides=(1, 2, 2)).init(jax.random.key(0), obs)
+
+
+def test_path_gnn_of_one_letter_paths():
+    """``max_depth`` 1: the chain graphs have no edges, and the GNN still encodes each letter."""
+    suffixes = jnp.array([[[0], [-1]], [[2], [1]]], jnp.int8)
+    net = PathGNN(4, 8, 2)
+    out = jax.jit(net.apply)(net.init(jax.random.key(0), suffixes), suffixes)
+    chex.assert_shape(out, (2, 2, 16))
+    chex.assert_tree_all_finite(out)
+    assert not np.allclose(out[0, 0], out[1, 0])  # different letters, different embeddings

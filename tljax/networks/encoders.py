@@ -173,7 +173,9 @@ def suffix_graphs(
     if self_loops:
         for i in range(depth):
             local_s.append(i), local_r.append(i), kind.append(2)
-    local_s, local_r, kind = np.asarray(local_s), np.asarray(local_r), np.asarray(kind)
+    # int64 also when a depth-1 graph has no edges (an empty list would be float64).
+    local_s, local_r = np.asarray(local_s, np.int64), np.asarray(local_r, np.int64)
+    kind = np.asarray(kind, np.int64)
     offsets = (np.arange(num_graphs) * depth)[:, None]
     senders = (offsets + local_s[None]).reshape(-1)
     receivers = (offsets + local_r[None]).reshape(-1)
