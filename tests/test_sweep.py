@@ -48,6 +48,11 @@ def test_spec_members_are_the_grid_times_the_zip():
     values = sweep.member_values(spec)
     assert values["seed"].dtype == np.int32 and values["gamma"].dtype == np.float32
     np.testing.assert_array_equal(values["seed"], [0, 0, 1, 1, 2, 2] * 2)
+    # A float field given as a JSON integer stays a float (the field's type decides).
+    floats = sweep.member_values(parse_spec({"base": {**TINY.to_dict(), "learning_rate": 1},
+                                             "grid": {"learning_rate": [1, 0.5]}}))  # fmt: skip
+    assert floats["learning_rate"].dtype == np.float32
+    np.testing.assert_array_equal(floats["learning_rate"], [1.0, 0.5])
     single = parse_spec({"base": TINY.to_dict()})  # no axes: one member, the base
     assert single.members == ((),) and single.configs == (single.base,)
 
@@ -394,3 +399,31 @@ def test_any_spec_parses_or_is_a_value_error(spec):
         assert str(error)
     else:
         assert len(parsed.configs) == len(parsed.members) >= 1
+
+
+def test_every_sweepable_field_traces():
+    """All of SWEEPABLE swept at once (two members) run through init and a chunk, and each
+    member keeps its own values."""
+    values = {
+        "seed": [0, 1], "learning_rate": [1e-3, 2e-3], "mixed_learning_rate": [1e-4, 2e-4],
+        "max_grad_norm": [1.0, 5.0], "gamma": [0.9, 0.95], "target_tau": [0.01, 0.05],
+        "ema_tau": [0.01, 0.1], "huber_delta": [1.0, 0.5], "epsilon_start": [1.0, 0.5],
+        "epsilon_end": [0.05, 0.1], "epsilon_decay_iterations": [100, 200],
+        "promote_threshold": [0.5, 0.9], "lower_level_fraction": [0.0, 0.3],
+        "mixed_lower_fraction": [0.5, 0.2],
+    }  # fmt: skip
+    assert sorted(values) == sorted(SWEEPABLE)
+    base = {**TINY.to_dict(), "loss": "huber", "ema_tau": 0.01, "mixed_learning_rate": 1e-4,
+            "learning_starts": 8}  # fmt: skip
+    spec = parse_spec({"base": base, "zip": values})
+    setup = build_setup(spec.base)
+    seeds = [c.seed for c in spec.configs]
+    member = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
+    pools, axes = sweep.member_pools(setup, seeds)
+    state = jax.jit(lambda v, p: sweep.init_members(setup, v, p, axes, seeds))(member, pools)
+    state, metrics = jax.jit(sweep.make_sweep_chunk(setup, 10, axes))(state, pools, jnp.int32(10))
+    chex.assert_tree_all_finite(state.train.params)
+    chex.assert_tree_all_finite(state.train.ema_params)
+    assert int(state.train.updates[0]) > 0
+    np.testing.assert_allclose(metrics.epsilon[0], [1.0, 0.5])  # each member's own schedule
+    np.testing.assert_array_equal(state.values["epsilon_decay_iterations"], [100, 200])

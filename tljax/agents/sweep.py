@@ -54,7 +54,7 @@ def member_values(spec: SweepSpec) -> dict[str, np.ndarray]:
     out = {}
     for i, name in enumerate(spec.axes):
         column = [member[i] for member in spec.members]
-        integer = isinstance(getattr(spec.base, name), int)
+        integer = str(PretrainConfig.__dataclass_fields__[name].type).startswith("int")
         out[name] = np.asarray(column, np.int32 if integer else np.float32)
     return out
 
