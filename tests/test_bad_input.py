@@ -6,18 +6,14 @@ import json
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from json_strategies import json_values
 
 from tljax.agents.config import PretrainConfig
 from tljax.agents.online_config import OnlineConfig
 from tljax.learn.cli import read_labelled
 from tljax.logic import MTA
 
-_json = st.recursive(
-    st.none() | st.booleans() | st.integers(-5, 70000) | st.floats(-3, 3) | st.text(max_size=6),
-    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
-                                                                 max_size=2),
-    max_leaves=6,
-)  # fmt: skip
+_json = json_values(max_int=70000, max_text=6)  # ints up to a buffer size
 
 
 def _accepted_or_refused(fn, *args):

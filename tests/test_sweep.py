@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from json_strategies import json_values
 from shield_tiny import CHUNK, TINY
 
 from tljax.agents import checkpoint, sweep
@@ -370,12 +371,7 @@ def test_cpu_devices_flag_presents_the_cores_as_devices(tmp_path):
     assert main(["sweep", "--spec", str(spec), "--cpu-devices", "0"]) == 2
 
 
-_json = st.recursive(
-    st.none() | st.booleans() | st.integers(-3, 3) | st.floats(-2, 2) | st.text(max_size=4),
-    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
-                                                                 max_size=2),
-    max_leaves=6,
-)  # fmt: skip
+_json = json_values()
 _fields = st.sampled_from([*SWEEPABLE, "num_envs", "loss", "eval_every", "nope"])
 _axes = st.dictionaries(_fields, st.lists(_json | st.floats(0.01, 0.99), max_size=3), max_size=2)
 _specs = st.fixed_dictionaries({}, optional={
