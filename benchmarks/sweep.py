@@ -25,7 +25,6 @@ import os
 import statistics
 import sys
 import time
-from functools import partial
 
 
 def parse_args() -> argparse.Namespace:
@@ -54,7 +53,6 @@ from tljax.agents import sweep  # noqa: E402
 from tljax.agents.config import default_config  # noqa: E402
 from tljax.agents.pretrain import make_train  # noqa: E402
 from tljax.agents.sweep_spec import parse_spec  # noqa: E402
-from tljax.agents.train_setup import build_setup  # noqa: E402
 
 
 def timed(fn, state, *args) -> tuple[object, list[float]]:
@@ -71,12 +69,10 @@ def timed(fn, state, *args) -> tuple[object, list[float]]:
 
 
 def sweep_row(spec, devices: int) -> dict:
-    setup = build_setup(spec.base)
-    seeds = [c.seed for c in spec.configs]
-    values = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
-    pools, axes = sweep.member_pools(setup, seeds)
+    parts = sweep.prepare(spec)
+    setup, pools, axes, seeds = parts.setup, parts.pools, parts.pool_axes, parts.seeds
     mesh = sweep.member_mesh(len(seeds), devices)
-    state = jax.jit(lambda v, p: sweep.init_members(setup, v, p, axes, seeds))(values, pools)
+    state = parts.init()
     if mesh is not None:
         state, pools = sweep.place(state, mesh), sweep.place(pools, mesh, axes)
     t0 = time.perf_counter()
@@ -116,15 +112,11 @@ def compile_rows() -> None:
     """The sweep chunk's compile time at each of ``--compile-members``."""
     for members in ARGS.compile_members:
         spec = parse_spec({"env": ARGS.env, "grid": {"seed": list(range(members))}})
-        setup = build_setup(spec.base)
-        seeds = [c.seed for c in spec.configs]
-        values = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
-        pools, axes = sweep.member_pools(setup, seeds)
-        state = jax.eval_shape(partial(sweep.init_members, setup, pool_axes=axes, seeds=seeds),
-                               values, pools)  # fmt: skip
+        parts = sweep.prepare(spec)
+        state = jax.eval_shape(parts.init_fn(), parts.values, parts.pools)
         t0 = time.perf_counter()
-        jax.jit(sweep.make_sweep_chunk(setup, ARGS.chunk, axes)).lower(
-            state, pools, jnp.int32(ARGS.chunk)
+        jax.jit(sweep.make_sweep_chunk(parts.setup, ARGS.chunk, parts.pool_axes)).lower(
+            state, parts.pools, jnp.int32(ARGS.chunk)
         ).compile()
         seconds = round(time.perf_counter() - t0, 1)
         row = {"env": ARGS.env, "mode": "compile", "members": members, "compile_s": seconds}

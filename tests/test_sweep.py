@@ -89,13 +89,12 @@ def test_a_swept_field_set_by_a_flag_is_refused():
 def swept():
     """The 2-member sweep of SPEC after two chunks, stepped by a chunk that may trace once."""
     spec = parse_spec(SPEC)
-    setup = build_setup(spec.base)
-    seeds = [c.seed for c in spec.configs]
-    values = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
-    pools, axes = sweep.member_pools(setup, seeds)
-    state = jax.jit(lambda v, p: sweep.init_members(setup, v, p, axes, seeds))(values, pools)
+    parts = sweep.prepare(spec)
+    state, pools = parts.init(), parts.pools
     chex.clear_trace_counter()
-    chunk = jax.jit(chex.assert_max_traces(sweep.make_sweep_chunk(setup, CHUNK, axes), n=1))
+    chunk = jax.jit(
+        chex.assert_max_traces(sweep.make_sweep_chunk(parts.setup, CHUNK, parts.pool_axes), n=1)
+    )
     for _ in range(2):
         state, metrics = chunk(state, pools, jnp.int32(CHUNK))
     return spec, state, metrics
@@ -411,13 +410,9 @@ def test_every_sweepable_field_traces():
     assert sorted(values) == sorted(SWEEPABLE)
     base = {**TINY.to_dict(), "loss": "huber", "ema_tau": 0.01, "mixed_learning_rate": 1e-4,
             "learning_starts": 8}  # fmt: skip
-    spec = parse_spec({"base": base, "zip": values})
-    setup = build_setup(spec.base)
-    seeds = [c.seed for c in spec.configs]
-    member = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
-    pools, axes = sweep.member_pools(setup, seeds)
-    state = jax.jit(lambda v, p: sweep.init_members(setup, v, p, axes, seeds))(member, pools)
-    state, metrics = jax.jit(sweep.make_sweep_chunk(setup, 10, axes))(state, pools, jnp.int32(10))
+    parts = sweep.prepare(parse_spec({"base": base, "zip": values}))
+    chunk = jax.jit(sweep.make_sweep_chunk(parts.setup, 10, parts.pool_axes))
+    state, metrics = chunk(parts.init(), parts.pools, jnp.int32(10))
     chex.assert_tree_all_finite(state.train.params)
     chex.assert_tree_all_finite(state.train.ema_params)
     assert int(state.train.updates[0]) > 0

@@ -53,6 +53,15 @@ def with_average(state: TrainState, config: PretrainConfig) -> TrainState:
     return state
 
 
+def saved_run(meta: dict[str, Any]) -> tuple[PretrainConfig, Trainer, Any]:
+    """``(config, trainer, template)`` of a checkpoint's ``meta``: the config it was saved with,
+    its trainer and the shapes of its train state (what :func:`checkpoint.restore_state`
+    takes)."""
+    config = PretrainConfig.from_dict(meta["config"])
+    trainer = make_train(config)
+    return config, trainer, jax.eval_shape(trainer.init, jax.random.key(config.seed))
+
+
 def same_layout(tree: Any, template: Any) -> bool:
     """Whether ``tree`` has ``template``'s structure and every leaf its shape and dtype (arrays
     or ``jax.ShapeDtypeStruct``)."""
@@ -81,9 +90,7 @@ def branch_state(config: PretrainConfig, template: Any, source: str) -> tuple[An
         raise ValueError(f"--init-from: {source} holds no checkpoint")
     meta = checkpoint.read_meta(src_ckpt)
     changed = config_diff(config, meta)
-    saved_template = jax.eval_shape(
-        make_train(PretrainConfig.from_dict(meta["config"])).init, jax.random.key(0)
-    )
+    _, _, saved_template = saved_run(meta)
     adapted = jax.eval_shape(lambda s: with_average(s, config), saved_template)
     compact = bool(meta.get("without_replay"))  # then the replay is new: any capacity will do
 
@@ -127,8 +134,7 @@ def export_state(run_dir: str, out_dir: str) -> dict[str, Any]:
     meta = checkpoint.read_meta(src_ckpt)
     if meta.get("without_replay"):
         raise ValueError(f"export-state: {run_dir} was already saved without its replay")
-    config = PretrainConfig.from_dict(meta["config"])
-    template = jax.eval_shape(make_train(config).init, jax.random.key(0))
+    _, _, template = saved_run(meta)
     state = checkpoint.restore_state(src_ckpt, template)
     meta.pop("iteration")
     checkpoint.save(out_ckpt, state, meta, replay=False)

@@ -23,6 +23,7 @@ from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.evaluation import final_evaluation
 from tljax.agents.pretrain import make_train
+from tljax.agents.provenance import saved_run
 from tljax.networks.shield import stack_params
 
 PARAMS_KINDS = ("online", "target", "ema")
@@ -70,11 +71,8 @@ def final_eval(
             f"{run_dir} holds a shield without a train state; final-eval reads a pretrain --out "
             "dir (evaluate-shield scores a shield)"
         )
-    config = PretrainConfig.from_dict(meta["config"])
-    trainer = make_train(config)
-    state = checkpoint.restore_state(
-        directory, jax.eval_shape(trainer.init, jax.random.key(config.seed))
-    )
+    config, trainer, template = saved_run(meta)
+    state = checkpoint.restore_state(directory, template)
     if params == "ema" and state.ema_params is None:
         raise ValueError(f"params 'ema': run {run_dir!r} keeps no average (ema_tau unset)")
     chosen = {"online": state.params, "target": state.target_params, "ema": state.ema_params}

@@ -17,7 +17,7 @@ A member computes what its own single run computes, up to float rounding: a swep
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +30,12 @@ from tljax.agents.config import PretrainConfig
 from tljax.agents.evaluation import FINAL_EVAL_KEY_SALT, evaluate
 from tljax.agents.records import Metrics, TrainState
 from tljax.agents.sweep_spec import SweepSpec
-from tljax.agents.train_setup import TrainSetup, make_optimizer, training_env_params
+from tljax.agents.train_setup import (
+    TrainSetup,
+    build_setup,
+    make_optimizer,
+    training_env_params,
+)
 from tljax.agents.train_step import init_state, scan_chunk, step_at
 
 MEMBER_AXIS = "member"
@@ -114,6 +119,43 @@ def init_members(
 
     train = jax.vmap(one, in_axes=(0, 0, pool_axes))(keys, values, pools)
     return SweepState(train=train, values=values)
+
+
+class SweepSetup(NamedTuple):
+    """What a sweep fixes before tracing (:func:`prepare`).
+
+    Attributes:
+        setup: the base config's setup (every member shares its shapes and program).
+        seeds: each member's seed.
+        values: ``{field: [M]}``, the swept values as arrays.
+        pools: the members' training env params (:func:`member_pools`).
+        pool_axes: their ``vmap`` axes.
+    """
+
+    setup: TrainSetup
+    seeds: list[int]
+    values: dict[str, jax.Array]
+    pools: Any
+    pool_axes: Any
+
+    def init_fn(self):
+        """``(values, pools) -> SweepState``, jitted: the members' fresh states."""
+        return jax.jit(
+            lambda v, p: init_members(self.setup, v, p, self.pool_axes, self.seeds)
+        )
+
+    def init(self) -> SweepState:
+        """The members' fresh states."""
+        return self.init_fn()(self.values, self.pools)
+
+
+def prepare(spec: SweepSpec) -> SweepSetup:
+    """The :class:`SweepSetup` of a parsed spec."""
+    setup = build_setup(spec.base)
+    seeds = [config.seed for config in spec.configs]
+    values = {k: jnp.asarray(v) for k, v in member_values(spec).items()}
+    pools, pool_axes = member_pools(setup, seeds)
+    return SweepSetup(setup=setup, seeds=seeds, values=values, pools=pools, pool_axes=pool_axes)
 
 
 def make_sweep_chunk(setup: TrainSetup, size: int, pool_axes: Any, mesh: Mesh | None = None):

@@ -26,7 +26,6 @@ from tljax.agents.records import shield_params
 from tljax.agents.run_log import CSV_FIELDS, trim_log
 from tljax.agents.runner import chunk_row, target_reached, target_scores
 from tljax.agents.sweep_spec import SweepSpec
-from tljax.agents.train_setup import build_setup
 
 SWEEP_FIELDS = ("member", *CSV_FIELDS)
 
@@ -109,14 +108,11 @@ def run_sweep(
             "choose another --out"
         )
     mesh = sweep.member_mesh(num_members, devices)
-    setup = build_setup(base)
-    seeds = [config.seed for config in spec.configs]
-    values = {k: jnp.asarray(v) for k, v in sweep.member_values(spec).items()}
-    pools, pool_axes = sweep.member_pools(setup, seeds)
-    init = jax.jit(lambda v, p: sweep.init_members(setup, v, p, pool_axes, seeds))
+    parts = sweep.prepare(spec)
+    setup, pools, pool_axes = parts.setup, parts.pools, parts.pool_axes
     resuming = resume and saved is not None
     if resuming:
-        template = jax.eval_shape(init, values, pools)
+        template = jax.eval_shape(parts.init_fn(), parts.values, pools)
         sharding = None if mesh is None else sweep.member_sharding(mesh)
 
         def restore(step: int):
@@ -127,7 +123,7 @@ def run_sweep(
         for step, reason in skipped:
             print(f"sweep: --resume skipped step {step}: {reason}", file=sys.stderr)
     else:
-        state = sweep.place(init(values, pools), mesh)
+        state = sweep.place(parts.init(), mesh)
     pools = sweep.place(pools, mesh, pool_axes)
     log_path = os.path.join(out_dir, "log.csv")
     iteration = int(distributed.host_value(state.train.iteration)[0])

@@ -145,6 +145,12 @@ def parse_spec(spec: dict[str, Any], overrides: dict[str, Any] | None = None) ->
     members = tuple(
         (*row, *paired) for row in itertools.product(*grid.values()) for paired in zip_rows
     )
+    for name in axes:
+        if getattr(base, name) is None:  # the program has no place for the value
+            raise ValueError(
+                f"sweep field {name!r} is None in the base config, so it has no role to "
+                "sweep: set a value in 'base' first"
+            )
     configs = []
     for index, member in enumerate(members):
         changes = dict(zip(axes, member, strict=True))
@@ -152,12 +158,6 @@ def parse_spec(spec: dict[str, Any], overrides: dict[str, Any] | None = None) ->
             configs.append(base.replace(**changes))
         except ValueError as error:
             raise ValueError(f"sweep member {index} ({changes}): {error}") from None
-        for name in axes:
-            if getattr(base, name) is None:  # the program has no place for the value
-                raise ValueError(
-                    f"sweep field {name!r} is None in the base config, so it has no role to "
-                    "sweep: set a value in 'base' first"
-                )
     return SweepSpec(base=base, axes=axes, members=members, configs=tuple(configs))
 
 
