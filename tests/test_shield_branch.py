@@ -222,3 +222,17 @@ def test_mixed_learning_rate_steps_equal_a_branch(trained):
     unstepped = run(first, start, 6)
     differs = jax.tree.map(lambda a, b: not np.array_equal(a, b), stepped.params, unstepped.params)
     assert any(jax.tree.leaves(differs))
+
+
+@pytest.mark.parametrize("env", ["Letter-7x7", "Maze-11x11"])
+def test_state_template_is_the_train_states_shapes_without_a_pool(env):
+    """The template that restores read, traced abstractly, is the train state's layout."""
+    from tljax.agents.config import default_config
+    from tljax.agents.pretrain import state_template
+    from tljax.agents.provenance import same_layout
+
+    config = default_config(env)
+    built = jax.eval_shape(make_train(config).init, jax.random.key(config.seed))
+    template = state_template(config)
+    assert same_layout(template, built)
+    assert all(isinstance(leaf, jax.ShapeDtypeStruct) for leaf in jax.tree.leaves(template))

@@ -121,6 +121,13 @@ class Trainer(NamedTuple):
     task_q: Callable[[Any, jax.Array, TaskState], jax.Array]
 
 
+def state_template(config: PretrainConfig) -> TrainState:
+    """The shapes of ``config``'s train state (``jax.ShapeDtypeStruct`` leaves), what
+    :func:`tljax.agents.checkpoint.restore_state` takes. The whole set-up is traced abstractly,
+    so the layout pool is not built (about 3 s of 8192 Maze layouts saved per call)."""
+    return jax.eval_shape(lambda key: make_train(config).init(key), jax.random.key(config.seed))
+
+
 def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int = 1) -> Trainer:
     """Builds the pre-training functions for ``config``.
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
-from tljax.agents.pretrain import Trainer, TrainState, make_train
+from tljax.agents.pretrain import Trainer, TrainState, state_template
 from tljax.agents.run_log import trim_log
 
 # Fields that only steer the host loop: a resumed run may change them freely.
@@ -53,13 +53,11 @@ def with_average(state: TrainState, config: PretrainConfig) -> TrainState:
     return state
 
 
-def saved_run(meta: dict[str, Any]) -> tuple[PretrainConfig, Trainer, Any]:
-    """``(config, trainer, template)`` of a checkpoint's ``meta``: the config it was saved with,
-    its trainer and the shapes of its train state (what :func:`checkpoint.restore_state`
-    takes)."""
+def saved_run(meta: dict[str, Any]) -> tuple[PretrainConfig, Any]:
+    """``(config, template)`` of a checkpoint's ``meta``: the config it was saved with and the
+    shapes of its train state (:func:`tljax.agents.pretrain.state_template`)."""
     config = PretrainConfig.from_dict(meta["config"])
-    trainer = make_train(config)
-    return config, trainer, jax.eval_shape(trainer.init, jax.random.key(config.seed))
+    return config, state_template(config)
 
 
 def same_layout(tree: Any, template: Any) -> bool:
@@ -90,7 +88,7 @@ def branch_state(config: PretrainConfig, template: Any, source: str) -> tuple[An
         raise ValueError(f"--init-from: {source} holds no checkpoint")
     meta = checkpoint.read_meta(src_ckpt)
     changed = config_diff(config, meta)
-    _, _, saved_template = saved_run(meta)
+    _, saved_template = saved_run(meta)
     adapted = jax.eval_shape(lambda s: with_average(s, config), saved_template)
     compact = bool(meta.get("without_replay"))  # then the replay is new: any capacity will do
 
@@ -134,7 +132,7 @@ def export_state(run_dir: str, out_dir: str) -> dict[str, Any]:
     meta = checkpoint.read_meta(src_ckpt)
     if meta.get("without_replay"):
         raise ValueError(f"export-state: {run_dir} was already saved without its replay")
-    _, _, template = saved_run(meta)
+    _, template = saved_run(meta)
     state = checkpoint.restore_state(src_ckpt, template)
     meta.pop("iteration")
     checkpoint.save(out_ckpt, state, meta, replay=False)

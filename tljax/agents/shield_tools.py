@@ -71,7 +71,7 @@ def final_eval(
             f"{run_dir} holds a shield without a train state; final-eval reads a pretrain --out "
             "dir (evaluate-shield scores a shield)"
         )
-    config, trainer, template = saved_run(meta)
+    config, template = saved_run(meta)
     state = checkpoint.restore_state(directory, template)
     if params == "ema" and state.ema_params is None:
         raise ValueError(f"params 'ema': run {run_dir!r} keeps no average (ema_tau unset)")
@@ -86,7 +86,7 @@ def final_eval(
         "experiment": "final_eval", "run_dir": _name(run_dir), "params": params,
         "iteration": int(state.iteration), "env_steps": int(state.iteration) * config.num_envs,
         "level": int(state.level), "episodes": episodes,
-        **final_evaluation(trainer, chosen[params], episodes),
+        **final_evaluation(make_train(config), chosen[params], episodes),
     }  # fmt: skip
 
 

@@ -91,9 +91,10 @@ def member_pools(setup: TrainSetup, seeds: list[int]) -> tuple[Any, Any]:
     seeds differ); ``axes`` is the matching ``vmap`` ``in_axes`` tree (0 or None per leaf)."""
     config = setup.config
     trees = [
-        training_env_params(setup.env, setup.eval_params, config.layout_pool_size, seed)
+        setup.train_params if seed == config.seed
+        else training_env_params(setup.env, setup.eval_params, config.layout_pool_size, seed)
         for seed in dict.fromkeys(seeds)
-    ]
+    ]  # fmt: skip
     by_seed = dict(zip(dict.fromkeys(seeds), trees, strict=True))
     members = [by_seed[seed] for seed in seeds]
     leaves = [jax.tree.leaves(tree) for tree in members]
