@@ -64,6 +64,7 @@ def run_all(args) -> list[dict]:
                         env=args.env, method=method, seed=seed, episodes=args.episodes,
                         max_episode_steps=HORIZON[args.env], label_noise=args.label_noise,
                         query=args.query, refit_every=args.refit_every,
+                        **({} if args.audit is None else {"audit": args.audit}),
                     )  # fmt: skip
                     result = run_online(
                         config, SHIELDS[args.env], constraint, out, progress=False,
@@ -195,6 +196,8 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=3000)
     parser.add_argument("--label-noise", type=float, default=0.0)
     parser.add_argument("--query", default="all", choices=QUERY_MODES)
+    parser.add_argument("--audit", type=float, default=None,
+                        help="--query occam: share of its settled episodes asked anyway")
     parser.add_argument("--refit-every", type=int, default=50)
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")

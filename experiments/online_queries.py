@@ -62,8 +62,8 @@ def main(argv=None) -> int:
     groups = {tag: runs for tag, runs in groups.items() if runs}
     os.makedirs(args.results, exist_ok=True)
     fields = ["tag", "constraint", "seed", "label_noise", "episodes", "labels", "settled",
-              "labels_to_equivalent", "first_equivalent_episode", "learned",
-              "learned_equivalent", "violations"]  # fmt: skip
+              "audited", "contradicted", "labels_to_equivalent", "first_equivalent_episode",
+              "learned", "learned_equivalent", "violations"]  # fmt: skip
     with open(os.path.join(args.results, "queries.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
@@ -71,9 +71,10 @@ def main(argv=None) -> int:
             writer.writerows(runs)
 
     lines = ["# Asking less: --query all vs uncertain vs occam (proposed, simulated oracle)", "",
-             "| runs | count | answers (mean) | answers to equivalence (mean over runs that got "
-             "there) | equivalent at the end | violations (mean) |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+             "| runs | count | answers (mean) | of them audits (contradicted) | answers to "
+             "equivalence (mean over runs that got there) | equivalent at the end | violations "
+             "(mean) |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     stats = {}
     for tag, runs in groups.items():
         reached = [r["labels_to_equivalent"] for r in runs if r["labels_to_equivalent"] is not None]
@@ -82,20 +83,27 @@ def main(argv=None) -> int:
             "to_equivalent": float(np.mean(reached)) if reached else float("nan"),
             "equivalent": sum(bool(r["learned_equivalent"]) for r in runs) / len(runs),
             "violations": float(np.mean([r["violations"] for r in runs])),
+            "audited": float(np.mean([r.get("audited", 0) for r in runs])),
+            "contradicted": float(np.mean([r.get("contradicted", 0) for r in runs])),
         }
         st = stats[tag]
         lines.append(
-            f"| {tag} | {len(runs)} | {st['answers']:.0f} | {st['to_equivalent']:.1f} "
-            f"({len(reached)} runs) | {st['equivalent']:.2f} | {st['violations']:.1f} |"
+            f"| {tag} | {len(runs)} | {st['answers']:.0f} | {st['audited']:.0f} "
+            f"({st['contradicted']:.1f}) | {st['to_equivalent']:.1f} ({len(reached)} runs) | "
+            f"{st['equivalent']:.2f} | {st['violations']:.1f} |"
         )
-    for suffix in ("", "-noisy"):
-        for mode in ("uncertain", "occam"):
-            a, u = stats.get(f"query-all{suffix}"), stats.get(f"query-{mode}{suffix}")
-            if a and u:
-                lines += ["", f"Ratios all / {mode}{suffix or ' (clean)'}: answers "
-                          f"{a['answers'] / u['answers']:.1f}x, answers to equivalence "
-                          f"{a['to_equivalent'] / u['to_equivalent']:.2f}x; violations "
-                          f"{mode} / all {u['violations'] / max(a['violations'], 1e-9):.2f}"]
+    for tag, runs in groups.items():
+        # Each selective mode against the `all` runs of its set (the tag's first word) and noise.
+        key = (tag.split("-")[0], runs[0]["label_noise"])
+        base = next((t for t, rs in groups.items() if rs[0]["query"] == "all"
+                     and (t.split("-")[0], rs[0]["label_noise"]) == key), None)  # fmt: skip
+        if runs[0]["query"] == "all" or base is None:
+            continue
+        a, u = stats[base], stats[tag]
+        lines += ["", f"Ratios {base} / {tag}: answers {a['answers'] / u['answers']:.1f}x, "
+                  f"answers to equivalence {a['to_equivalent'] / u['to_equivalent']:.2f}x; "
+                  f"violations {tag} / {base} "
+                  f"{u['violations'] / max(a['violations'], 1e-9):.2f}"]
     lines += ["", "Per run: answers when phi_hat first became equivalent (- never), final "
               "phi_hat", "", "| constraint | seed | " + " | ".join(groups) + " |",
               "|---|---|" + "---|" * len(groups)]  # fmt: skip
@@ -135,6 +143,7 @@ def main(argv=None) -> int:
         axes[1].plot(grid, share / len(runs), color=line.get_color(), label=tag)
     axes[0].set_xlabel("episode")
     axes[0].set_ylabel("answers given")
+    axes[0].set_yscale("symlog", linthresh=10)
     axes[1].set_xlabel("answers given")
     axes[1].set_ylabel("share of runs with phi_hat equivalent")
     axes[1].set_xscale("symlog", linthresh=10)

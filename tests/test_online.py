@@ -562,8 +562,10 @@ def online(tmp_path, *args: str) -> tuple[list[str], pathlib.Path]:
         (["--env", "Maze-11x11"], "trained on 'Letter-7x7'"),
         (["--env", "Maze-11x11", "--shield", MAZE_SHIELD, "--constraint", "af"],
          "mentions 'f'"),
+        (["--query", "uncertain", "--audit", "0.2"], "--audit applies to --query occam only"),
     ],
-    ids=["unknown-letter", "bad-syntax", "false", "bad-oracle", "other-env", "maze-reward"],
+    ids=["unknown-letter", "bad-syntax", "false", "bad-oracle", "other-env", "maze-reward",
+         "audit-without-occam"],
 )  # fmt: skip
 def test_cli_rejects_bad_input(tmp_path, capsys, args, message):
     shield = [] if "--shield" in args else ["--shield", LETTER_SHIELD]
@@ -603,6 +605,19 @@ def test_cli_rejects_bad_counts(tmp_path, capsys, args):
     assert error.value.code == 2
     err = capsys.readouterr().err
     assert args[0] in err and ("must be >=" in err or "expected an integer" in err)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("value", "message"), [("1.5", "must be in [0, 1]"),
+                                                ("-0.1", "must be in [0, 1]"),
+                                                ("some", "expected a number")])  # fmt: skip
+def test_cli_rejects_a_bad_audit_share(tmp_path, capsys, value, message):
+    argv, out = online(tmp_path, "--shield", LETTER_SHIELD, "--query", "occam")
+    with pytest.raises(SystemExit) as error:
+        main([*argv, "--audit", value])
+    assert error.value.code == 2
+    err = capsys.readouterr().err
+    assert "--audit" in err and message in err
     assert not out.exists()
 
 

@@ -189,3 +189,102 @@ def test_occam_settles_what_the_exact_test_leaves_open():
     assert answered(2).occam_settled(indices("cab", "abcd")) is True  # calling it unsafe: inf
     # Before any safe answer the cheapest MTA is false: nothing is settled this way.
     assert VersionSpace(4, 2).occam_settled(indices("cd", "abcd")) is None
+
+
+# --- --query occam audits a share of what it settles ------------------------------------------
+
+OCCAM_ALPHABET = "abcd"
+# After these answers the cheapest consistent MTA is "a" (cost 1). The truth "a | cd" makes "cd"
+# safe, but calling it safe costs "a | cd" (3 letters, over twice 1), so occam settles it unsafe:
+# wrongly, and the exact tests leave it open.
+OCCAM_ANSWERS = [("ab", True), ("b", False), ("c", False), ("d", False)]
+
+
+def occam_labeller(tmp_path, audit: float, name: str = "labels.jsonl"):
+    from tljax.agents.online_labels import Labeller
+    from tljax.agents.online_loop import HostState
+    from tljax.feedback import LabelRecord, LabelsWriter, SimulatedOracle
+
+    config = OnlineConfig(query="occam", audit=audit, learner_max_depth=2, refit_every=2)
+    truth = MTA.parse("a | cd", OCCAM_ALPHABET)
+    records = [LabelRecord(e, t, y, "simulated") for e, (t, y) in enumerate(OCCAM_ANSWERS)]
+    writer = LabelsWriter(tmp_path / name)
+    labeller = Labeller(config, SimulatedOracle(truth), records, len(records), OCCAM_ALPHABET,
+                        writer)  # fmt: skip
+    return labeller, HostState(episodes=len(records), answers=len(records)), writer
+
+
+def test_occam_settles_wrongly_without_an_audit(tmp_path):
+    from tljax.feedback import Episode
+
+    labeller, host, writer = occam_labeller(tmp_path, audit=0.0)
+    space = labeller.space
+    assert space.settled(indices("cd", OCCAM_ALPHABET)) is None
+    assert labeller.label(Episode(4, "cd"), host, may_ask=True) == (False, "0")
+    assert (host.settled, host.audited, host.answers) == (1, 0, 4)
+    writer.close()
+
+
+def test_an_audit_that_contradicts_occam_turns_it_off_for_the_next_open_episodes(tmp_path):
+    from tljax.feedback import Episode
+
+    labeller, host, writer = occam_labeller(tmp_path, audit=1.0)
+    assert labeller.label(Episode(4, "cd"), host, may_ask=True) == (True, "1")  # audited
+    assert (host.audited, host.contradicted, host.distrust) == (1, 1, 2)
+    assert labeller.labels[-1] is True and host.answers == 5  # an answer like any other
+    writer.close()
+
+
+def test_an_audit_that_agrees_only_counts(tmp_path):
+    from tljax.feedback import Episode
+
+    labeller, host, writer = occam_labeller(tmp_path, audit=1.0)
+    # "bd" lacks "a" and "cd": occam says unsafe (the exact tests leave it open), so does the
+    # truth.
+    assert labeller.space.settled(indices("bd", OCCAM_ALPHABET)) is None
+    assert labeller.space.occam_settled(indices("bd", OCCAM_ALPHABET)) is False
+    assert labeller.label(Episode(4, "bd"), host, may_ask=True) == (True, "0")
+    assert (host.audited, host.contradicted, host.distrust) == (1, 0, 0)
+    writer.close()
+
+
+def test_distrust_asks_what_occam_would_settle_but_not_what_the_exact_tests_settle(tmp_path):
+    from tljax.feedback import Episode
+
+    labeller, host, writer = occam_labeller(tmp_path, audit=0.0)
+    host.distrust = 2
+    assert labeller.label(Episode(4, "db"), host, may_ask=True) == (True, "0")  # occam: 0
+    assert host.distrust == 1
+    assert labeller.space.settled(indices("cab", OCCAM_ALPHABET)) is True
+    assert labeller.label(Episode(5, "cab"), host, may_ask=True) == (False, "1")
+    assert host.distrust == 1
+    assert labeller.label(Episode(6, "dc"), host, may_ask=True) == (True, "0")
+    assert host.distrust == 0
+    assert labeller.label(Episode(7, "bb"), host, may_ask=True) == (False, "0")  # occam again
+    assert (host.settled, host.audited) == (2, 0)
+    writer.close()
+
+
+def test_the_audit_draws_are_fixed_by_seed_and_episode_and_have_the_share():
+    from tljax.agents.online_labels import audit_draw
+
+    draws = np.array([audit_draw(0, e) for e in range(4000)])
+    assert np.array_equal(draws, [audit_draw(0, e) for e in range(4000)])
+    assert abs((draws < 0.1).mean() - 0.1) < 0.02
+    assert not np.array_equal(draws[:100], [audit_draw(1, e) for e in range(100)])
+
+
+def test_the_optimum_is_the_cheapest_consistent_mta():
+    from tljax.learn.features import prefix_table
+
+    space = VersionSpace(num_letters=4, depth=2)
+    assert space.optimum()[1] == np.inf  # before any safe answer
+    for trace, label in OCCAM_ANSWERS:
+        space.add(indices(trace, OCCAM_ALPHABET), label)
+    columns, cost = space.optimum()
+    assert cost == 1
+    assert prefix_table(4, 2).strings(OCCAM_ALPHABET, np.asarray(columns)) == ["a"]
+    space.add(indices("a", OCCAM_ALPHABET), False)  # now "a" alone is forbidden: "ab"
+    columns, cost = space.optimum()
+    assert cost == 2
+    assert prefix_table(4, 2).strings(OCCAM_ALPHABET, np.asarray(columns)) == ["ab"]

@@ -28,6 +28,16 @@ def _count(minimum: int):
     return parse
 
 
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
+    return value
+
+
 def _port(text: str) -> int:
     value = _count(0)(text)
     if value > 65535:
@@ -63,9 +73,13 @@ def register(subparsers) -> None:
                    help="questions asked per refit window (default: every episode)")
     p.add_argument("--query", choices=QUERY_MODES, default="all",
                    help="all: ask about every episode; uncertain: only about episodes whose "
-                        "label the answers so far do not settle; occam (experimental: it can "
-                        "freeze on a wrong phi_hat, see experiments/results/online): also not "
-                        "about those the cheapest consistent MTA labels by a wide margin")
+                        "label the answers so far do not settle; occam (experimental, see "
+                        "docs/online.md): also not about those the cheapest consistent MTA "
+                        "labels by a wide margin, auditing a share of them (--audit)")
+    p.add_argument("--audit", type=_share, default=None,
+                   help="--query occam: the share of the episodes it settles asked anyway; a "
+                        "contradicting answer turns it off for --refit-every open episodes "
+                        "(default 0.1; 0: never audit)")
     p.add_argument("--label-budget", type=_count(1), default=None,
                    help="most answers in the whole run (default: no limit)")
     p.add_argument("--learner", choices=LEARNERS, default="tlnn")
@@ -91,6 +105,9 @@ def run(args: argparse.Namespace) -> int:
     )
     constraint = args.constraint or "ab | cd"
     out = args.out or os.path.join("runs", f"online-{args.method}")
+    if args.audit is not None and args.query != "occam":
+        print(f"online: --audit applies to --query occam only, not {args.query}", file=sys.stderr)
+        return 2
     try:
         shield_config = checkpoint.read_meta(checkpoint.checkpoints_in(shield))["config"]
         horizon = args.max_episode_steps or int(shield_config["max_episode_steps"])
@@ -102,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
             learner_max_depth=args.learner_max_depth, label_noise=args.label_noise,
             max_labels_per_refit=args.max_labels_per_refit, query=args.query,
             label_budget=args.label_budget,
+            **({} if args.audit is None else {"audit": args.audit}),
             chunk_iterations=args.chunk_iterations,
         )  # fmt: skip
         results = run_online(

@@ -73,8 +73,12 @@ class OnlineConfig:
     max_labels_per_refit: int | None = None  # questions asked per refit window; None: all
     # "all": ask about every episode; "uncertain": only about those whose label the answers so
     # far do not settle (tljax.feedback.query; margin 2 when label_noise > 0); "occam": also
-    # not about those the cheapest consistent MTA labels with a margin of 2 letters.
+    # not about those the cheapest consistent MTA labels by a cost ratio of 2.
     query: str = "all"
+    # --query occam only: the share of the episodes it settles (and the exact tests leave open)
+    # asked anyway; an answer that contradicts the settled label turns occam settling off for the
+    # next refit_every open episodes (tljax.agents.online_labels.Labeller).
+    audit: float = 0.1
     label_budget: int | None = None  # most answers in the whole run; None: no limit
     checkpoint_every: int = 20  # chunks
 
@@ -115,7 +119,8 @@ class OnlineConfig:
             if not getattr(self, name) > 0:
                 value = getattr(self, name)
                 raise ValueError(f"config field {name!r} must be positive, got {value}")
-        unit = ("gamma", "target_tau", "epsilon_start", "epsilon_end", "naive_threshold")
+        unit = ("gamma", "target_tau", "epsilon_start", "epsilon_end", "naive_threshold",
+                "audit")  # fmt: skip
         for name in unit:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 value = getattr(self, name)

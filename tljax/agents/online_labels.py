@@ -2,8 +2,16 @@
 
 :func:`parse_oracle` and :func:`make_oracle` turn ``--oracle`` into an oracle;
 :class:`Labeller` holds the answers so far (the learner's data) and asks, settles (``--query
-uncertain``: the :class:`~tljax.feedback.VersionSpace` of the answers already implies the label)
-or skips each episode, appending every record to the labels file.
+uncertain``: the :class:`~tljax.feedback.VersionSpace` of the answers already implies the label;
+``--query occam``: also the cheapest consistent MTA does, by a cost ratio) or skips each
+episode, appending every record to the labels file.
+
+Occam settling trusts the learner's bias and can be wrong while the answers are few; with
+nothing to show it, a wrong ``phi_hat`` would stay for good. So a share ``audit`` of the
+episodes it settles is asked anyway (drawn from the seed and the episode, so a resumed run
+audits the same ones), and an audited answer that contradicts the settled label turns occam
+settling off for the next ``refit_every`` open episodes: they are asked, and the refit they
+make due sees them.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ if TYPE_CHECKING:
     from tljax.agents.online_loop import HostState
 
 PERSON_ORACLES = ("terminal", "web")  # a resumed run may change one for the other
+AUDIT_STREAM = 0xA0D17  # keeps the audit draws apart from the oracle's noise stream
 
 
 def parse_oracle(spec: str) -> tuple[str, str | None]:
@@ -55,15 +64,21 @@ def make_oracle(kind: str, path: str | None, truth: MTA, config: OnlineConfig, a
     return TerminalOracle(input_fn=input_fn or input)
 
 
+def audit_draw(seed: int, episode: int) -> float:
+    """A uniform number in ``[0, 1)`` fixed by the run's seed and the episode, so that a resumed
+    run audits the same episodes."""
+    return float(np.random.default_rng((seed, episode, AUDIT_STREAM)).random())
+
+
 class Labeller:
     """Decides, episode by episode, who labels it: the oracle, the query rule, or nobody.
 
     Holds the answers so far (the learner's data, in episode order), the episodes answered
-    before a crash that are reused instead of asked again, and with ``query="uncertain"`` the
-    :class:`~tljax.feedback.VersionSpace` of the answers.
+    before a crash that are reused instead of asked again, and with ``query="uncertain"`` or
+    ``"occam"`` the :class:`~tljax.feedback.VersionSpace` of the answers.
 
     Args:
-        config: the run's config (query, budget, cap).
+        config: the run's config (query, audit, budget, cap).
         oracle: the oracle (``label(Episode)`` and ``source``).
         records: the labels file's records (the last record of an episode counts).
         episodes: episodes already processed (the checkpoint's count).
@@ -109,10 +124,19 @@ class Labeller:
             return False, ""
         if config.label_budget is not None and host.answers >= config.label_budget:
             return False, ""
+        audit = None  # the label occam would have given an audited episode
         if self.space is not None:
-            settled = self.space.settled(self._indices(episode.trace))
+            letters = self._indices(episode.trace)
+            settled = self.space.settled(letters)
             if settled is None and config.query == "occam":
-                settled = self.space.occam_settled(self._indices(episode.trace))
+                if host.distrust > 0:
+                    host.distrust -= 1
+                else:
+                    settled = self.space.occam_settled(letters)
+                    if settled is not None and audit_draw(config.seed, episode.episode) < (
+                        config.audit
+                    ):
+                        audit, settled = settled, None
             if settled is not None:
                 self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
                 host.settled += 1
@@ -130,6 +154,11 @@ class Labeller:
         host.asked_in_window += 1
         if record.label is None:
             return True, ""
+        if audit is not None:
+            host.audited += 1
+            if bool(record.label) != audit:  # the learner's bias was wrong here: ask on a while
+                host.contradicted += 1
+                host.distrust = config.refit_every
         self.traces.append(episode.trace)
         self.labels.append(bool(record.label))
         if self.space is not None:

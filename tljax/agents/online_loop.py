@@ -63,6 +63,9 @@ class HostState:
         answers: labels given (skips not counted).
         asked: questions asked (skips counted).
         settled: episodes not asked because the answers before them settled their label.
+        audited: episodes ``--query occam`` would have settled, asked anyway (``audit``).
+        contradicted: audited episodes whose answer was not the label occam would have given.
+        distrust: open episodes still to be asked, occam settling off, after a contradiction.
         refits: refits done.
         answers_at_refit: ``answers`` at the last refit.
         settled_at_refit: ``settled`` at the last refit.
@@ -84,6 +87,9 @@ class HostState:
     answers: int = 0
     asked: int = 0
     settled: int = 0
+    audited: int = 0
+    contradicted: int = 0
+    distrust: int = 0
     refits: int = 0
     answers_at_refit: int = 0
     settled_at_refit: int = 0
@@ -425,7 +431,9 @@ def run_online(
         "discounted_return_mean": round(float(np.mean(history_discounted)), 4),
         "discounted_return_last_1000": round(float(np.mean(history_discounted[last])), 4),
         "labels": host.answers, "asked": host.asked, "settled": host.settled,
-        "query": config.query, "label_budget": config.label_budget,
+        "audited": host.audited, "contradicted": host.contradicted, "query": config.query,
+        "audit": config.audit if config.query == "occam" else None,
+        "label_budget": config.label_budget,
         "refits": host.refits, "learned": host.learned or "false",
         "learned_equivalent": bool(learned_mta is not None and equivalent(learned_mta, truth)[0]),
         "first_equivalent_episode": host.first_equivalent_episode,

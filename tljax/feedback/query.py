@@ -145,15 +145,22 @@ class VersionSpace:
         solution = solve_occam_ilp(values, labels, self.lengths, soft=False)
         return solution.columns, solution.objective
 
+    def optimum(self) -> tuple[np.ndarray, float]:
+        """The cheapest MTA consistent with the answers: its columns of
+        :func:`tljax.learn.features.prefix_table` and its total path length; the cost is inf
+        when none is consistent, and before any safe answer (an MTA holds at least one path, and
+        nothing yet says which). Cached until the next answer."""
+        if self._optimum is None:
+            self._optimum = self._cost()
+        return self._optimum
+
     def occam_settled(self, letters: np.ndarray) -> bool | None:
         """The cheapest consistent MTA's label for the trace, if the opposite label costs at
         more than ``cost_ratio`` times as much (or is infeasible); else None (ask). None before any
         safe answer (the cheapest MTA would be ``false``)."""
         if not len(self.safe):
             return None
-        if self._optimum is None:
-            self._optimum = self._cost()
-        columns, cost = self._optimum
+        columns, cost = self.optimum()
         if not np.isfinite(cost):
             return None
         vector = self.vector(letters)

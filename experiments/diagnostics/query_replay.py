@@ -1,0 +1,91 @@
+"""Replays the first episodes of ``--query all`` online runs under occam settling at several cost
+ratios, to see how many answers the first refit could do with.
+
+For each run under ``WORK/TAG/ENV/proposed/*/seed*`` (made by ``experiments/online.py``) it takes
+the first ``--episodes`` traces of its labels file, in the order they finished (these do not
+depend on any label: no ``phi_hat`` exists before the first refit), and passes them one by one
+through :class:`tljax.feedback.VersionSpace`: a trace neither the exact tests nor occam settle
+is "asked" and gets the true label. It prints one JSON line per run and ratio (answers, wrong
+settles, whether the cheapest consistent MTA after them is equivalent to the truth) and one
+summary line per ratio. The learner here is the ILP's cheapest MTA, not the TLNN.
+
+Usage: python experiments/diagnostics/query_replay.py --tags fresh-all fresh2-all query-all
+       [--episodes 16] [--ratios 2 1.5 1.25] [--work runs/online-experiment] [--alphabet abcdefgh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+
+import numpy as np
+
+from tljax.feedback import VersionSpace
+from tljax.learn.features import prefix_table
+from tljax.logic import MTA, equivalent
+
+
+def replay(traces: list[str], truth: MTA, ratio: float, depth: int) -> dict:
+    """Answers asked, wrong settles and the final cheapest MTA of one stream of traces."""
+    alphabet = truth.alphabet
+    space = VersionSpace(len(alphabet), depth, cost_ratio=ratio)
+    asked = wrong = 0
+    for trace in traces:
+        letters = np.array([alphabet.index(c) for c in trace], np.int64)
+        label = space.settled(letters)
+        if label is None:
+            label = space.occam_settled(letters)
+        if label is None:
+            space.add(letters, truth.satisfied_by(trace))
+            asked += 1
+        elif label != truth.satisfied_by(trace):
+            wrong += 1
+    columns, cost = space.optimum()
+    learned = None
+    if np.isfinite(cost) and len(columns):
+        paths = prefix_table(len(alphabet), depth).strings(alphabet, np.asarray(columns))
+        learned = MTA.from_paths(paths, alphabet, max_paths=len(paths))
+    return {"asked": asked, "wrong_settles": wrong, "learned": str(learned) if learned else None,
+            "equivalent": bool(learned is not None and equivalent(learned, truth)[0])}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tags", nargs="+", required=True)
+    parser.add_argument("--env", default="Letter-7x7")
+    parser.add_argument("--work", default="runs/online-experiment")
+    parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument("--ratios", nargs="+", type=float, default=[2.0, 1.5, 1.25])
+    parser.add_argument("--depth", type=int, default=3, help="the learner's max depth")
+    parser.add_argument("--alphabet", default="abcdefgh", help="the env's letters (Letter-7x7's)")
+    args = parser.parse_args(argv)
+    totals = {r: {"runs": 0, "asked": 0, "wrong_settles": 0, "equivalent": 0} for r in args.ratios}
+    for tag in args.tags:
+        pattern = os.path.join(args.work, tag, args.env, "proposed", "*", "seed*")
+        for run in sorted(glob.glob(pattern)):
+            with open(os.path.join(run, "results.json")) as f:
+                result = json.load(f)
+            truth = MTA.parse(result["constraint"], args.alphabet)
+            with open(os.path.join(run, "labels.jsonl")) as f:
+                traces = [json.loads(line)["trace"] for line in f][: args.episodes]
+            for ratio in args.ratios:
+                row = replay(traces, truth, ratio, args.depth)
+                print(json.dumps({"tag": tag, "constraint": result["constraint"],
+                                  "seed": result["seed"], "ratio": ratio, **row}))  # fmt: skip
+                total = totals[ratio]
+                total["runs"] += 1
+                for key in ("asked", "wrong_settles", "equivalent"):
+                    total[key] += int(row[key])
+    for ratio, total in totals.items():
+        runs = max(total["runs"], 1)
+        print(json.dumps({"ratio": ratio, "runs": total["runs"],
+                          "asked_mean": round(total["asked"] / runs, 2),
+                          "wrong_settles_mean": round(total["wrong_settles"] / runs, 2),
+                          "equivalent": total["equivalent"]}))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
