@@ -1,6 +1,6 @@
 """Paper Figure 5: shield pre-training progress for the proposed model and its three ablations.
 
-For every env and variant (``none`` = proposed jraph GNN + HER, ``gnn2`` = a different GNN
+For every env and variant (``none`` = proposed jraph GNN + HER, ``gcn`` = a different GNN
 structure (GCN), ``noher`` = no temporal-logic HER, ``lstm`` = LSTM path encoder) and seed, trains
 with the default config of that env for ``--iterations`` iterations or ``--minutes`` each,
 whichever comes first, and records after every chunk: env steps, wall time, curriculum level and

@@ -278,3 +278,24 @@ def test_config_file_changes_only_its_fields(tmp_path):
     path.write_text(json.dumps({"gama": 0.9}))
     with pytest.raises(ValueError, match="unknown config field.*gama"):
         build_config(parse(["pretrain", "--config", str(path)]))
+
+
+def test_a_config_saved_with_the_old_encoder_name_reads_as_the_gcn():
+    """``gnn2`` was the GCN ablation's name: a saved config with it loads, compares equal to
+    one that says ``gcn``, and builds the same network."""
+    from tljax.agents.pretrain import make_train
+    from tljax.agents.provenance import config_diff
+    from tljax.agents.train_setup import build_setup
+
+    old = PretrainConfig.from_dict({**TINY.to_dict(), "path_encoder": "gnn2"})
+    assert old.path_encoder == "gcn" == with_ablation(TINY, "gcn").path_encoder
+    assert config_diff(old, {"config": {**TINY.to_dict(), "path_encoder": "gnn2"}}) == []
+    assert config_diff(TINY, {"config": {**TINY.to_dict(), "path_encoder": "gnn2"}}) == [
+        "path_encoder"
+    ]
+    key = jax.random.key(0)
+    shapes = jax.eval_shape(make_train(old).init, key).params
+    assert build_setup(old).network.path_encoder == "gcn"
+    assert jax.tree.structure(shapes) == jax.tree.structure(
+        jax.eval_shape(make_train(with_ablation(TINY, "gcn")).init, key).params
+    )

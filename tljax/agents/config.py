@@ -8,9 +8,9 @@ import json
 from typing import Any
 
 from tljax.agents.dqn import LOSSES
-from tljax.networks.shield import PATH_ENCODERS
+from tljax.networks.shield import PATH_ENCODER_ALIASES, PATH_ENCODERS
 
-ABLATIONS = ("none", "gnn2", "lstm", "noher")
+ABLATIONS = ("none", "gcn", "lstm", "noher")
 PROMOTE_ON = ("online", "ema")  # whose in-loop score promotes the curriculum
 
 
@@ -136,6 +136,8 @@ class PretrainConfig:
             )
         if self.loss not in LOSSES:
             raise ValueError(f"config field 'loss' must be one of {LOSSES}, got {self.loss!r}")
+        if self.path_encoder in PATH_ENCODER_ALIASES:
+            object.__setattr__(self, "path_encoder", PATH_ENCODER_ALIASES[self.path_encoder])
         if self.path_encoder not in PATH_ENCODERS:
             raise ValueError(
                 f"config field 'path_encoder' must be one of {PATH_ENCODERS}, "
@@ -343,14 +345,14 @@ def checked_strides(strides: Any) -> tuple[int, int]:
 
 
 def with_ablation(config: PretrainConfig, ablation: str) -> PretrainConfig:
-    """The config of an ablation: ``none``, ``gnn2`` (GCN encoder), ``lstm``, ``noher``.
+    """The config of an ablation: ``none``, ``gcn`` (GCN encoder), ``lstm``, ``noher``.
 
     Raises:
         ValueError: unknown ablation name.
     """
     if ablation == "none":
         return config
-    if ablation in ("gnn2", "lstm"):
+    if ablation in ("gcn", "lstm"):
         return config.replace(path_encoder=ablation)
     if ablation == "noher":
         return config.replace(her=False)

@@ -23,6 +23,7 @@ from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import Trainer, TrainState, state_template
 from tljax.agents.run_log import trim_log
+from tljax.networks.shield import PATH_ENCODER_ALIASES
 
 # Fields that only steer the host loop: a resumed run may change them freely.
 HOST_ONLY_FIELDS = (
@@ -38,6 +39,7 @@ def config_diff(config: PretrainConfig, meta: dict[str, Any]) -> list[str]:
     config may set them otherwise, e.g. the Maze ``mixed_learning_rate``, and then differs).
     """
     saved = {**PretrainConfig().to_dict(), **meta.get("config", {})}
+    saved["path_encoder"] = PATH_ENCODER_ALIASES.get(saved["path_encoder"], saved["path_encoder"])
     return sorted(
         k for k, v in config.to_dict().items() if k not in HOST_ONLY_FIELDS and saved[k] != v
     )

@@ -8,8 +8,9 @@ into one embedding each:
   letters of the suffix (one-hot letter plus one-hot order); edges join consecutive letters in
   both directions, each edge tagged with its direction; a few message-passing rounds; read out as
   the first node's embedding (the letter to reach next) concatenated with the masked node mean.
-* ``PathGCN`` (ablation "gnn2", a different GNN structure): jraph ``GraphConvolution`` rounds over
-  forward edges only (plus self-loops), read out as the masked node mean.
+* ``PathGCN`` (ablation "gcn", the paper's "different structure of GNN"): jraph
+  ``GraphConvolution`` rounds over forward edges only (plus self-loops), read out as the masked
+  node mean.
 * ``PathLSTM`` (ablation "lstm"): an LSTM over the letters in order, read out as the final carry.
 
 All graphs share one static shape (``max_depth`` nodes, chain edges): padding nodes are masked out
@@ -257,7 +258,7 @@ class PathGNN(nn.Module):
 
 
 class PathGCN(nn.Module):
-    """Ablation "gnn2": jraph ``GraphConvolution`` over forward edges with self-loops.
+    """Ablation "gcn": jraph ``GraphConvolution`` over forward edges with self-loops.
 
     Attributes:
         num_letters: alphabet size.

@@ -18,7 +18,9 @@ import jax.numpy as jnp
 
 from tljax.networks.encoders import ObservationCNN, PathGCN, PathGNN, PathLSTM
 
-PATH_ENCODERS = ("gnn", "gnn2", "lstm")
+PATH_ENCODERS = ("gnn", "gcn", "lstm")
+# Earlier names of the encoders: a config saved with one reads as the encoder it names now.
+PATH_ENCODER_ALIASES = {"gnn2": "gcn"}
 
 
 class TaskPlanes(nn.Module):
@@ -45,7 +47,7 @@ class ShieldQNetwork(nn.Module):
     Attributes:
         num_actions: number of discrete actions.
         num_letters: alphabet size.
-        path_encoder: ``"gnn"`` (proposed), ``"gnn2"`` (GCN ablation) or ``"lstm"`` (ablation).
+        path_encoder: ``"gnn"`` (proposed), ``"gcn"`` (GCN ablation) or ``"lstm"`` (ablation).
         features: width of the path encoders (their output is ``2 * features``).
         obs_features: width of the observation embedding.
         hidden: width of the head's hidden layer.
@@ -81,7 +83,7 @@ class ShieldQNetwork(nn.Module):
         )
         if self.path_encoder == "gnn":
             self.task_encoder = PathGNN(self.num_letters, self.features, self.gnn_rounds)
-        elif self.path_encoder == "gnn2":
+        elif self.path_encoder == "gcn":
             self.task_encoder = PathGCN(self.num_letters, self.features, self.gnn_rounds)
         else:
             self.task_encoder = PathLSTM(self.num_letters, self.features)
