@@ -186,7 +186,8 @@ def test_swap_replaces_a_near_miss_path(clean):
 
 def test_clean_deepening_goes_past_the_threshold_to_fit_a_rare_path():
     # One positive trace needs "cdef"; the rest is "ab". 511/512 reaches the 0.998 threshold at
-    # depth 2, so the old rule stopped there; trusted labels keep deepening until consistent.
+    # depth 2, where a stop at the threshold would end; trusted labels keep deepening until
+    # consistent.
     rng = np.random.default_rng(11)
     traces = ["".join(rng.choice(list(ALPHABET), rng.integers(1, 5)))
               for _ in range(NUM_TRACES - 1)]
@@ -194,10 +195,8 @@ def test_clean_deepening_goes_past_the_threshold_to_fit_a_rare_path():
     traces += ["ab"] * (NUM_TRACES - len(traces))
     mta = MTA.parse("ab | cdef", ALPHABET)
     labels = np.asarray([mta.satisfied_by(t) for t in traces])
-    old_rule = TLNNConfig(lookahead=0, clean_until_consistent=False, consistent_grow=False)
-    old = fit_mta(traces, labels, ALPHABET, max_depth=4, config=old_rule)
-    assert old.depth == 2 and old.train_accuracy < 1.0
     new = fit_mta(traces, labels, ALPHABET, max_depth=4)
+    assert 1.0 - 0.002 <= new.depth_accuracies[1] < 1.0  # depth 2 reached the threshold
     assert new.train_accuracy == 1.0 and new.depth > 2
     assert "ab" in new.mta.paths
     deep = [p for p in new.mta.paths if p != "ab"]
@@ -299,12 +298,15 @@ def test_both_learners_share_the_noisy_objective(error_cost, expected):
 
 def test_tlnn_breaks_an_exact_noisy_cost_tie_towards_fewer_errors():
     traces, labels = _tie_data()
+    # At error_cost 2 the two candidates cost the same: "ab" misses the 2 "cdef" positives
+    # (2 + 2 * 2 = 6 letters), "ab | cdef" misses none (6 letters).
+    def misses(text: str) -> int:
+        mta = MTA.parse(text, ALPHABET)
+        return sum(mta.satisfied_by(t) != y for t, y in zip(traces, labels, strict=True))
+
+    assert (misses("ab"), misses("ab | cdef")) == (2, 0)
     result = fit_mta(traces, labels, ALPHABET, noise=0.02, max_depth=4, error_cost=2.0)
     assert str(result.mta) == "ab | cdef" and result.train_accuracy == 1.0
-    no_ties = TLNNConfig(tie_fewer_errors=False)
-    result = fit_mta(traces, labels, ALPHABET, noise=0.02, max_depth=4, error_cost=2.0,
-                     config=no_ties)
-    assert str(result.mta) == "ab"
 
 
 def test_noisy_swap_may_lengthen_a_path_when_that_pays():

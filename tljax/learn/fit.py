@@ -15,9 +15,7 @@ up to ``max_depth``, whether the prefix is a subsequence of the trace.
   ``lookahead`` (2) depths in a row fail to lower the noisy cost (below); with clean labels,
   until the fit is consistent or ``max_depth`` is reached. The cheapest depth from the first
   one that reached the threshold on is returned (clean: fewest errors, then shortest); if no
-  depth reaches it, the most accurate one (the shallowest on ties). ``TLNNConfig(lookahead=0,
-  clean_until_consistent=False, consistent_grow=False)`` restores the earlier rule "stop at
-  the first depth that reaches the threshold".
+  depth reaches it, the most accurate one (the shallowest on ties).
 
   With noisy labels both learners minimise ONE objective, ``Σ|s| + error_cost * errors`` (the
   TLNN in trace units, ``errors + Σ|s| / error_cost``): prune (by cost), grow, swap (which may
@@ -25,8 +23,6 @@ up to ``max_depth``, whether the prefix is a subsequence of the trace.
   defaults to :func:`mdl_error_cost`, ``log((1 - noise) / noise) / log|Σ|`` (2.17 letters per
   wrong label at 2% noise and 6 letters). On an exact cost tie the TLNN takes the candidate
   with fewer errors. ``noisy_occam`` is then only the training penalty λ.
-  ``TLNNConfig(shared_cost=False, noisy_cost_prune=False, tie_fewer_errors=False,
-  swap_any_length=False)`` with ``error_cost=2.0`` restores the earlier noisy rules.
 * ``method="ilp"``: the smallest consistent set of paths by total length (tljax.learn.ilp); hard
   constraints when ``noise == 0`` (falling back to the soft form if the labels are contradictory
   or no MTA within ``max_depth`` fits them), soft ones with a cost per misclassified trace
@@ -126,19 +122,16 @@ class TLNNConfig:
         prune: drop extracted paths that do not help the training accuracy.
         grow: after pruning, add paths greedily while one pays for itself under the same Occam
             trade-off the penalty expresses (see ``search.grow``).
-        lookahead: once a depth reaches the accuracy threshold, deepening goes on until this
-            many further depths in a row failed to lower the description cost (see
-            ``search.description_cost``); the cheapest depth from the threshold on is returned.
-            0 restores "stop at the first depth that reaches the threshold". 2 by default: a
-            missed path of length ``d + 2`` cannot show at depth ``d + 1``.
-        clean_until_consistent: with clean labels (``noise == 0``), ignore ``lookahead`` and
-            deepen until the training accuracy is 1 or ``max_depth`` is reached, like the exact
-            learner's hard constraints; the result is still the cheapest depth from the
-            threshold on (fewest errors, then shortest).
-        consistent_grow: with clean labels (``noise == 0``) extracted paths that cover a
-            negative trace are dropped before the grow step (the labels prove them wrong), and
-            the grow step adds any path that fixes a missed positive and covers no negative,
-            however few traces it fixes: a positive left uncovered is an error the data proves.
+        lookahead: noisy labels: once a depth reaches the accuracy threshold, deepening goes
+            on until this many further depths in a row failed to lower the description cost
+            (see ``search.description_cost``); the cheapest depth from the threshold on is
+            returned. 0: stop at the first depth that reaches the threshold. 2 by default: a
+            missed path of length ``d + 2`` cannot show at depth ``d + 1``. With clean labels
+            deepening goes on until the fit is consistent or ``max_depth`` is reached, like the
+            exact learner's hard constraints (the result is still the cheapest depth from the
+            threshold on: fewest errors, then shortest); extracted paths that cover a negative
+            trace are dropped before the grow step (the labels prove them wrong), and the grow
+            step adds any path that fixes a missed positive and covers no negative.
         inner: ``"exact"`` (default): inner nodes computed crisply once per trace set, only the
             output layer is trained (tljax.learn.features explains why). ``"soft"``: equation
             (4) with equation (1)'s soft conjunction and disjunction, two trainable weights per
@@ -152,20 +145,13 @@ class TLNNConfig:
         swap: after prune and grow, a local search (see ``search.swap``): replace one extracted path
             by the prefix node of no greater length that lowers the description cost most
             (noisy: ``errors + occam * Σ|s|``; clean: errors, then ``Σ|s|``), while one does.
-        shared_cost: noisy labels only: the selection steps (prune, grow, swap, deepening's
-            stop and choice) minimise the ILP's soft objective, ``errors + Σ|s| / error_cost``
-            (``error_cost`` as given to :func:`fit_mta`), so both learners rank candidate MTAs
-            alike. ``False``: they use ``noisy_occam`` per letter, the training penalty.
-            ``noisy_occam`` always sets the training penalty λ.
-        noisy_cost_prune: noisy labels only: prune by the selection cost (drop a path whose
-            removal adds fewer errors than its Occam cost), not only when it adds none.
-        tie_fewer_errors: on an exact tie of the noisy selection cost, prefer the candidate
-            with fewer training errors (grow adds such a path, swap makes such a swap, prune
-            keeps such a path, deepening picks such a depth): with labels that are wrong at
-            rate ``noise < 0.5``, a hypothesis agreeing with more of them is the likelier one.
-        swap_any_length: noisy labels only: the swap step may also replace a path by a longer
-            one (the cost charges for the extra letters), e.g. ``dfe`` -> ``dffe``; with clean
-            labels (errors first) it stays at "no longer".
+
+        With noisy labels the selection steps (prune, grow, swap, deepening's stop and choice)
+        minimise the ILP's soft objective, ``errors + Σ|s| / error_cost`` (``error_cost`` as
+        given to :func:`fit_mta`), so both learners rank candidate MTAs alike; prune drops a path
+        whose removal adds fewer errors than its cost; an exact tie goes to the candidate with
+        fewer training errors (with labels wrong at rate ``noise < 0.5`` the likelier one); and
+        swap may also replace a path by a longer one (``dfe`` -> ``dffe``) when that pays.
     """
 
     num_steps: int = 200
@@ -177,16 +163,10 @@ class TLNNConfig:
     prune: bool = True
     grow: bool = True
     lookahead: int = 2
-    clean_until_consistent: bool = True
-    consistent_grow: bool = True
     inner: str = "exact"
     inner_init_logit: float = DEFAULT_INNER_INIT_LOGIT
     soft_learning_rate: float = 0.05
     swap: bool = True
-    shared_cost: bool = True
-    noisy_cost_prune: bool = True
-    tie_fewer_errors: bool = True
-    swap_any_length: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,7 +228,7 @@ def fit_mta(
         config: TLNN hyperparameters; defaults to :class:`TLNNConfig()`.
         error_cost: noisy labels (``noise > 0``): cost of one misclassified trace, in units of
             path length, in the objective both learners minimise (the ILP's soft form; the
-            TLNN's selection steps when ``config.shared_cost``). ``None``: derived from
+            TLNN's selection steps). ``None``: derived from
             ``noise`` and the alphabet size by :func:`mdl_error_cost`. Unused when
             ``noise == 0`` except by the ILP's soft fallback (then ``None`` means the default).
         time_limit_s: ILP: HiGHS time limit.
@@ -340,9 +320,9 @@ def fit_mta(
     occam = (config.noisy_occam if noise > 0 else config.occam) / num_traces
     depth_keys = jax.random.split(key, max_depth)
     per_trace_occam = config.noisy_occam if noise > 0 else config.occam
-    if noise > 0 and config.shared_cost:
+    if noise > 0:
         per_trace_occam = 1.0 / float(error_cost)  # the ILP's objective, divided by error_cost
-    ties = config.tie_fewer_errors and noise > 0
+    ties = noise > 0
     tried: list[tuple[float, int, np.ndarray]] = []
     reached = None  # index in ``tried`` of the first depth that reached ``needed``
     best_cost, stale = None, 0
@@ -383,11 +363,11 @@ def fit_mta(
         if config.prune:
             columns = search.prune(
                 host_values, label_array, columns, table.lengths,
-                occam=per_trace_occam if noise > 0 and config.noisy_cost_prune else None,
+                occam=per_trace_occam if noise > 0 else None,
                 keep_ties=ties,
             )
         candidates = [columns]
-        if config.consistent_grow and config.grow and noise == 0 and columns.size:
+        if config.grow and noise == 0 and columns.size:
             # Trusted labels prove a path that covers a negative wrong: also try without such
             # paths, letting grow refill their positives with paths that cover no negative
             # (e.g. ``dff`` -> ``edff``); the better of the two (errors, then length) is kept,
@@ -400,7 +380,7 @@ def fit_mta(
                 search.grow(
                     host_values[:, :columns_here], label_array, chosen, table.lengths,
                     per_trace_occam, trust_labels=noise == 0,
-                    consistent=config.consistent_grow and noise == 0, add_ties=ties,
+                    consistent=noise == 0, add_ties=ties,
                 )
                 for chosen in candidates
             ]
@@ -412,7 +392,7 @@ def fit_mta(
                     host_values[:, :columns_here], values_f[:, :columns_here], label_array,
                     chosen, table.lengths, per_trace_occam, clean=noise == 0,
                     fewer_errors_on_ties=ties,
-                    any_length=noise > 0 and config.swap_any_length,
+                    any_length=noise > 0,
                 )
                 for chosen in candidates
             ]
@@ -437,9 +417,7 @@ def fit_mta(
                 best_cost, stale = cost, 0
             else:
                 stale += 1
-            patience = (
-                max_depth if noise == 0 and config.clean_until_consistent else config.lookahead
-            )
+            patience = max_depth if noise == 0 else config.lookahead
             if stale >= max(patience, 1) or (len(tried) - 1 == reached and patience == 0):
                 break
     if reached is None or tried[-1][0] >= 1.0:

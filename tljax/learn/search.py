@@ -42,7 +42,7 @@ def description_cost(
     """What deepening minimises past the threshold: training errors against total path length.
 
     Noisy labels: ``errors + occam * Σ|s|`` in trace units (the ILP's objective divided by its
-    error cost with ``TLNNConfig.shared_cost``); with ``ties``, the tuple ``(cost, errors)``:
+    error cost with noisy labels); with ``ties``, the tuple ``(cost, errors)``:
     on equal cost, fewer errors. Clean labels: errors first, then ``Σ|s|`` (a tuple, compared
     lexicographically), as the exact learner's hard constraints do: with trusted labels a
     deeper path that fixes even one trace is worth its length. ``rounded``: the noisy cost is
