@@ -288,3 +288,14 @@ def test_the_optimum_is_the_cheapest_consistent_mta():
     columns, cost = space.optimum()
     assert cost == 2
     assert prefix_table(4, 2).strings(OCCAM_ALPHABET, np.asarray(columns)) == ["ab"]
+
+
+def test_a_run_saved_before_audits_resumes_as_one_without_them():
+    from tljax.agents.online_loop import online_config_diff
+
+    before = {k: v for k, v in OnlineConfig(query="occam").to_dict().items() if k != "audit"}
+    assert online_config_diff(OnlineConfig(query="occam"), before) == ["audit"]
+    assert online_config_diff(OnlineConfig(query="occam", audit=0.0), before) == []
+    uncertain = {**before, "query": "uncertain"}
+    assert online_config_diff(OnlineConfig(query="uncertain"), uncertain) == []  # no effect
+    assert online_config_diff(OnlineConfig(query="uncertain", seed=1), uncertain) == ["seed"]

@@ -103,6 +103,18 @@ class HostState:
     chunk_s: float = 0.0
 
 
+def online_config_diff(config: OnlineConfig, saved: dict[str, Any]) -> list[str]:
+    """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's.
+
+    ``audit`` counts only under ``--query occam``, and a run saved before the field existed
+    made no audits (0). Any other field missing from the saved config differs.
+    """
+    saved = {"audit": 0.0, **saved}
+    ours = config.to_dict()
+    skip = set(ONLINE_HOST_FIELDS) | ({"audit"} if config.query != "occam" else set())
+    return sorted(k for k in ours if k not in skip and saved.get(k) != ours[k])
+
+
 def decided_since_refit(host: HostState) -> int:
     """Episodes answered or settled since the last refit: a refit is due after ``refit_every``
     of them (and needs a new answer). With ``--query all`` nothing is settled, so this counts
@@ -232,9 +244,7 @@ def run_online(
                     f"--resume: the run in {out_dir} has {field} {meta[field]!r}, not "
                     f"{run_meta[field]!r}"
                 )
-        saved = {k: v for k, v in meta["config"].items() if k not in ONLINE_HOST_FIELDS}
-        ours = {k: v for k, v in config.to_dict().items() if k not in ONLINE_HOST_FIELDS}
-        diff = sorted(k for k in ours if saved.get(k) != ours[k])
+        diff = online_config_diff(config, meta["config"])
         if diff:
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
 
