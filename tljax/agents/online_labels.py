@@ -162,6 +162,6 @@ class Labeller:
         self.traces.append(episode.trace)
         self.labels.append(bool(record.label))
         if self.space is not None:
-            self.space.add(self._indices(episode.trace), bool(record.label))
+            self.space.add(letters, bool(record.label))
         host.answers += 1
         return True, str(int(record.label))
