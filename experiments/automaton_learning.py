@@ -17,6 +17,8 @@ letters per wrong label) unless given.
 Metrics: test accuracy, recovery (the learned MTA/DFA is language-equivalent to the target,
 ``tljax.logic.equivalent``), fit time (compilation excluded and reported apart).
 
+The data, the learners and the scores are :mod:`tljax.learn.comparison`'s (RPNI and SAT in
+:mod:`tljax.learn.baselines`); this script runs them over the targets, writes and plots.
 Writes ``results.csv`` (one row per target, setting and learner), ``figure4.png`` and
 ``summary.json`` into ``--out`` and prints one JSON line per (setting, learner) summary.
 
@@ -31,206 +33,25 @@ import csv
 import json
 import os
 import statistics
-import subprocess
-import sys
-import time
 
-import jax
 import numpy as np
 
 from tljax.learn import TLNNConfig, fit_mta
-from tljax.logic import (
-    DFA,
-    MTA,
-    array_to_strings,
-    decode,
-    equivalent,
-    flip_labels,
-    label_traces,
-    random_traces,
-    sample_task,
+from tljax.learn.comparison import (
+    ALPHABET,
+    LEARNERS,
+    SETTINGS,
+    evaluate,
+    make_instance,
+    summarise,
 )
+from tljax.logic import MTA
 
-ALPHABET = "abcdef"
-LEARNERS = ("tlnn", "ilp", "rpni", "sat")
-SETTINGS = ("clean", "noisy")
 FIELDS = (
     "setting", "target_id", "seed", "num_paths", "total_length", "target", "learner",
     "test_accuracy", "train_accuracy", "recovered", "fit_s", "compile_s", "depth", "learned",
     "timed_out",
 )
-
-# The SAT learner runs in a child process that imports only dfa-identify, so that a timeout can
-# kill it cleanly (find_dfa has no time limit of its own).
-_SAT_CHILD = r"""
-import json, sys
-from dfa import dfa2dict
-from dfa_identify import find_dfa
-job = json.load(sys.stdin)
-found = find_dfa(accepting=[list(t) for t in job["accepting"]],
-                 rejecting=[list(t) for t in job["rejecting"]],
-                 alphabet=frozenset(job["alphabet"]))
-if found is None:
-    print(json.dumps(None))
-else:
-    states, start = dfa2dict(found)
-    print(json.dumps({"start": start,
-                      "states": [[s, bool(acc), moves] for s, (acc, moves) in states.items()]}))
-"""
-
-
-def make_instance(
-    seed: int, *, num_train: int, num_test: int, noise: float, max_path_length: int = 5
-) -> dict:
-    """One target and its data, from ``jax.random.key(seed)``."""
-    key_task, key_train, key_test, key_flip = jax.random.split(jax.random.key(seed), 4)
-    task = sample_task(
-        key_task, num_letters=len(ALPHABET), max_paths=16, max_depth=5,
-        min_length=2, max_length=max_path_length, min_paths=2,
-    )
-    target = decode(task, ALPHABET)
-    train = random_traces(key_train, num_train, num_letters=len(ALPHABET), max_len=10)
-    test = random_traces(key_test, num_test, num_letters=len(ALPHABET), max_len=10)
-    clean = label_traces(task, train)
-    noisy = flip_labels(key_flip, clean, noise)
-    return {
-        "target": target,
-        "train": array_to_strings(train, ALPHABET),
-        "test": array_to_strings(test, ALPHABET),
-        "labels": {"clean": np.asarray(clean), "noisy": np.asarray(noisy)},
-        "test_labels": np.asarray(label_traces(task, test)),
-    }
-
-
-def aalpy_to_dfa(automaton) -> DFA:
-    """Completes an aalpy DFA (missing moves go to a rejecting sink) as a ``tljax.logic.DFA``."""
-    states = list(automaton.states)
-    index = {state.state_id: i for i, state in enumerate(states)}
-    sink = len(states)
-    transitions = np.full((len(states) + 1, len(ALPHABET)), sink, np.int64)
-    accepting = np.zeros((len(states) + 1,), bool)
-    for state in states:
-        accepting[index[state.state_id]] = state.is_accepting
-        for letter, target in state.transitions.items():
-            transitions[index[state.state_id], ALPHABET.index(letter)] = index[target.state_id]
-    return DFA(
-        transitions=transitions, accepting=accepting, alphabet=ALPHABET,
-        initial=index[automaton.initial_state.state_id],
-    )
-
-
-def sat_to_dfa(found: dict) -> DFA:
-    """The child's ``dfa2dict`` output as a ``tljax.logic.DFA``."""
-    names = [str(name) for name, _, _ in found["states"]]
-    index = {name: i for i, name in enumerate(names)}
-    transitions = np.zeros((len(names), len(ALPHABET)), np.int64)
-    accepting = np.zeros((len(names),), bool)
-    for name, is_accepting, moves in found["states"]:
-        accepting[index[str(name)]] = is_accepting
-        for letter, target in moves.items():
-            transitions[index[str(name)], ALPHABET.index(letter)] = index[str(target)]
-    return DFA(
-        transitions=transitions, accepting=accepting, alphabet=ALPHABET,
-        initial=index[str(found["start"])],
-    )
-
-
-def majority_labels(traces: list[str], labels: np.ndarray) -> dict[str, bool]:
-    """One label per distinct trace, by majority; ties are dropped.
-
-    RPNI (aalpy refuses contradictory data) and SAT (unsatisfiable on it) need consistent
-    samples; with label noise the same short trace can carry both labels.
-    """
-    votes: dict[str, int] = {}
-    for trace, label in zip(traces, labels, strict=True):
-        votes[trace] = votes.get(trace, 0) + (1 if label else -1)
-    return {trace: vote > 0 for trace, vote in votes.items() if vote != 0}
-
-
-def run_rpni(traces: list[str], labels: np.ndarray) -> tuple[DFA, float]:
-    from aalpy.learning_algs import run_RPNI
-
-    start = time.perf_counter()
-    data = [(tuple(trace), label) for trace, label in majority_labels(traces, labels).items()]
-    automaton = run_RPNI(data, automaton_type="dfa", algorithm="gsm", print_info=False)
-    return aalpy_to_dfa(automaton), time.perf_counter() - start
-
-
-def run_sat(traces: list[str], labels: np.ndarray, timeout_s: float) -> tuple[DFA | None, float]:
-    start = time.perf_counter()
-    sample = majority_labels(traces, labels)
-    job = {
-        "accepting": [t for t, y in sample.items() if y],
-        "rejecting": [t for t, y in sample.items() if not y],
-        "alphabet": ALPHABET,
-    }
-    try:
-        done = subprocess.run(
-            [sys.executable, "-c", _SAT_CHILD], input=json.dumps(job), capture_output=True,
-            text=True, timeout=timeout_s, check=True,
-        )
-    except subprocess.TimeoutExpired:
-        return None, time.perf_counter() - start
-    found = json.loads(done.stdout)
-    return (None if found is None else sat_to_dfa(found)), time.perf_counter() - start
-
-
-def evaluate(
-    instance: dict, setting: str, learner: str, sat_timeout_s: float,
-    config: TLNNConfig | None = None, max_depth: int = 5,
-    error_cost: float | None = None,
-) -> dict:
-    """Fits one learner on one instance and setting; returns the CSV row's metric fields.
-
-    ``error_cost`` (path letters per wrong label, ``None`` = derived from the noise rate) is
-    passed to ``fit_mta`` for both the TLNN and the ILP.
-    """
-    traces, labels = instance["train"], instance["labels"][setting]
-    noise = 0.02 if setting == "noisy" else 0.0
-    target = instance["target"]
-    row = {"timed_out": False, "compile_s": 0.0, "depth": "", "learned": ""}
-    if learner in ("tlnn", "ilp"):
-        result = fit_mta(traces, labels, ALPHABET, method=learner, noise=noise, key=0,
-                         config=config, max_depth=max_depth, error_cost=error_cost)
-        predict = result.mta.satisfied_by
-        row.update(
-            fit_s=result.fit_s, compile_s=result.compile_s, depth=result.depth,
-            learned=str(result.mta), recovered=result.mta.paths == target.paths,
-        )
-    else:
-        if learner == "rpni":
-            dfa, seconds = run_rpni(traces, labels)
-        else:
-            dfa, seconds = run_sat(traces, labels, sat_timeout_s)
-        row["fit_s"] = seconds
-        if dfa is None:
-            row.update(timed_out=True, recovered=False, test_accuracy=0.5, train_accuracy=0.5,
-                       learned="timeout")
-            return row
-        predict = dfa.accepts
-        row.update(recovered=equivalent(dfa, target)[0], learned=f"{dfa.num_states} states")
-    test = np.asarray([predict(t) for t in instance["test"]])
-    train = np.asarray([predict(t) for t in traces])
-    row["test_accuracy"] = float(np.mean(test == instance["test_labels"]))
-    row["train_accuracy"] = float(np.mean(train == labels))
-    return row
-
-
-def summarise(rows: list[dict]) -> list[dict]:
-    out = []
-    for setting in SETTINGS:
-        for learner in LEARNERS:
-            mine = [r for r in rows if r["setting"] == setting and r["learner"] == learner]
-            if not mine:
-                continue
-            out.append({
-                "setting": setting, "learner": learner, "targets": len(mine),
-                "mean_test_accuracy": statistics.fmean(float(r["test_accuracy"]) for r in mine),
-                "recovery_rate": statistics.fmean(float(r["recovered"]) for r in mine),
-                "median_fit_s": statistics.median(float(r["fit_s"]) for r in mine),
-                "timeouts": sum(bool(r["timed_out"]) for r in mine),
-            })
-    return out
 
 
 def plot(rows: list[dict], path: str, bin_width: int = 10) -> None:

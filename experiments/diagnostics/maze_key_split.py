@@ -26,16 +26,7 @@ from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
-from tljax.envs.maze_search import next_letter_behind_door, steps_to_satisfy
-
-
-def optimal_steps(grid: np.ndarray, start: np.ndarray, letters: np.ndarray, num_letters: int):
-    """``int``: fewest moves from ``start`` to entering a cell of one of ``letters`` (-1: none),
-    with the Maze dynamics (:func:`tljax.envs.maze_search.steps_to_satisfy` over one-letter
-    paths)."""
-    paths = [(int(i),) for i in letters if i >= 0]
-    node = (int(start[0]), int(start[1]), 0, 0, (0,) * len(paths))
-    return steps_to_satisfy(grid, node, paths, num_letters)
+from tljax.envs.maze_search import next_letter_behind_door, optimal_steps
 
 
 def neighbour_codes(state: maze.MazeState) -> jax.Array:

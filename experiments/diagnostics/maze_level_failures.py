@@ -51,54 +51,15 @@ from tljax.agents.config import PretrainConfig
 from tljax.agents.curriculum import sample_test_task
 from tljax.agents.pretrain import make_env, make_train
 from tljax.envs import maze
-from tljax.envs.maze_search import move, next_letter_behind_door, steps_to_satisfy
-from tljax.envs.types import MOVES
+from tljax.envs.maze_search import (
+    cycle_period,
+    entered_letters,
+    next_letter_behind_door,
+    start_value_errors,
+)
 from tljax.logic.encoding import progress_trace, valid_mask
 
 TAIL = 16  # steps at the end of a failed episode searched for a cycle
-MAX_PERIOD = 8
-
-
-def entered_letters(grid0: jax.Array, positions: jax.Array, start: jax.Array,
-                    num_letters: int) -> jax.Array:  # fmt: skip
-    """int32[T]: the letter entered at each step (-1: none), as the env's ``info["letter"]``.
-
-    Letters never leave the map, so the initial absolute grid ``grid0`` [H, W] names them;
-    ``positions`` [T, 2] are the agent's cells after each step, ``start`` [2] before the first.
-    """
-    before = jnp.concatenate([start[None], positions[:-1]])
-    moved = jnp.any(positions != before, axis=-1)
-    code = grid0[positions[:, 0], positions[:, 1]].astype(jnp.int32)
-    is_letter = (code >= maze.FIRST_LETTER) & (code < maze.FIRST_LETTER + num_letters)
-    return jnp.where(moved & is_letter, code - maze.FIRST_LETTER, -1)
-
-
-def start_value_errors(
-    q: np.ndarray, grid: np.ndarray, start: np.ndarray, paths: list, gamma: float, num_letters: int
-) -> tuple[int, bool, float] | None:
-    """At an episode's start: ``(d*, the greedy move is optimal, log max_a Q - log gamma^(d* -
-    1))`` with ``d*`` the fewest moves to satisfy the task and ``q`` [A] the shield's task values;
-    the true value of a move is gamma^(moves left after it). None: unsolvable."""
-    node = (int(start[0]), int(start[1]), 0, 0, (0,) * len(paths))
-    left = np.full(len(MOVES), -1)
-    for a, offset in enumerate(MOVES):
-        nxt = move(grid, node, offset, paths, num_letters)
-        if nxt is not None:
-            left[a] = steps_to_satisfy(grid, nxt, paths, num_letters)
-    if (left < 0).all():
-        return None
-    best = left[left >= 0].min()
-    greedy = int(np.argmax(np.where(left >= 0, q, -np.inf)))
-    return int(best) + 1, bool(left[greedy] == best), float(np.log(q.max()) - best * np.log(gamma))
-
-
-def cycle_period(positions: np.ndarray) -> int:
-    """Smallest p in 1..MAX_PERIOD with ``positions[t] == positions[t - p]`` over the tail
-    [TAIL, 2]; 0: none."""
-    for p in range(1, MAX_PERIOD + 1):
-        if (positions[p:] == positions[:-p]).all():
-            return p
-    return 0
 
 
 def main() -> None:

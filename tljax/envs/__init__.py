@@ -7,7 +7,7 @@
 ``info["letter"]`` is the letter entered this step (-1 if none). ``make("Toy-4x4-3")`` gives a
 tiny letter grid for tests and examples (:mod:`tljax.envs.toy`). See ``types`` for the
 conventions, ``wrappers`` for auto-reset and the task carrier, ``gymnax_adapter`` for gymnax
-code, ``rendering`` for pictures and ``python -m tljax.envs.render`` for episode GIFs.
+code, ``rendering`` for pictures and ``python -m tljax.envs.episode_gif`` for episode GIFs.
 """
 
 from tljax.envs.gymnax_adapter import GymnaxAdapter

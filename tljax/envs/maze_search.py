@@ -1,8 +1,10 @@
 """Exact answers about Maze layouts, for diagnosing a policy: the Maze dynamics as a
 breadth-first search over (position, held keys, opened doors, path pointers), giving the fewest
-moves that satisfy a task (:func:`steps_to_satisfy`, host side), and whether a task's next
-letters all lie behind locked doors (:func:`next_letter_behind_door`, jittable). Used by the
-Maze diagnostics in ``experiments/diagnostics/`` (``maze_key_split.py``,
+moves that satisfy a task (:func:`steps_to_satisfy`, :func:`optimal_steps`, host side), how far
+a shield's start values are from the truth (:func:`start_value_errors`), whether a task's next
+letters all lie behind locked doors (:func:`next_letter_behind_door`, jittable), the letters a
+walk entered (:func:`entered_letters`) and whether it ended in a loop (:func:`cycle_period`).
+Used by the Maze diagnostics in ``experiments/diagnostics/`` (``maze_key_split.py``,
 ``maze_level_failures.py``)."""
 
 from __future__ import annotations
@@ -86,3 +88,55 @@ def steps_to_satisfy(grid: np.ndarray, node: tuple, paths: list[tuple[int, ...]]
             seen.add(nxt)
             queue.append((nxt, d + 1))
     return -1
+
+
+def optimal_steps(
+    grid: np.ndarray, start: np.ndarray, letters: np.ndarray, num_letters: int
+) -> int:
+    """Fewest moves from ``start`` [2] to entering a cell of one of ``letters`` [K] (entries < 0
+    ignored; -1: none reachable): :func:`steps_to_satisfy` over one-letter paths."""
+    paths = [(int(i),) for i in letters if i >= 0]
+    node = (int(start[0]), int(start[1]), 0, 0, (0,) * len(paths))
+    return steps_to_satisfy(grid, node, paths, num_letters)
+
+
+def start_value_errors(
+    q: np.ndarray, grid: np.ndarray, start: np.ndarray, paths: list, gamma: float, num_letters: int
+) -> tuple[int, bool, float] | None:
+    """At an episode's start: ``(d*, the greedy move is optimal, log max_a Q - log gamma^(d* -
+    1))`` with ``d*`` the fewest moves to satisfy the task and ``q`` [A] the shield's task values;
+    the true value of a move is gamma^(moves left after it). None: unsolvable."""
+    node = (int(start[0]), int(start[1]), 0, 0, (0,) * len(paths))
+    left = np.full(len(MOVES), -1)
+    for a, offset in enumerate(MOVES):
+        nxt = move(grid, node, offset, paths, num_letters)
+        if nxt is not None:
+            left[a] = steps_to_satisfy(grid, nxt, paths, num_letters)
+    if (left < 0).all():
+        return None
+    best = left[left >= 0].min()
+    greedy = int(np.argmax(np.where(left >= 0, q, -np.inf)))
+    return int(best) + 1, bool(left[greedy] == best), float(np.log(q.max()) - best * np.log(gamma))
+
+
+def entered_letters(grid0: jax.Array, positions: jax.Array, start: jax.Array,
+                    num_letters: int) -> jax.Array:  # fmt: skip
+    """int32[T]: the letter entered at each step (-1: none), as the env's ``info["letter"]``.
+
+    Letters never leave the map, so the initial absolute grid ``grid0`` [H, W] names them;
+    ``positions`` [T, 2] are the agent's cells after each step, ``start`` [2] before the first.
+    """
+    before = jnp.concatenate([start[None], positions[:-1]])
+    moved = jnp.any(positions != before, axis=-1)
+    code = grid0[positions[:, 0], positions[:, 1]].astype(jnp.int32)
+    is_letter = (code >= maze.FIRST_LETTER) & (code < maze.FIRST_LETTER + num_letters)
+    return jnp.where(moved & is_letter, code - maze.FIRST_LETTER, -1)
+
+
+def cycle_period(positions: np.ndarray, max_period: int = 8) -> int:
+    """Smallest p in 1..``max_period`` with ``positions[t] == positions[t - p]`` over all of
+    ``positions`` [T, 2] (e.g. the tail of a failed episode); 0: none."""
+    for p in range(1, max_period + 1):
+        if (positions[p:] == positions[:-p]).all():
+            return p
+    return 0

@@ -174,7 +174,7 @@ class WebOracle(Oracle):
         Raises:
             EOFError: the oracle was closed while waiting.
         """
-        from tljax.envs.render import gif_bytes
+        from tljax.envs.episode_gif import gif_bytes
 
         gif = gif_bytes(ep.frames(), self.frame_ms) if ep.frames is not None else None
         picture = ep.picture() if ep.picture is not None else ""

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tljax.envs import RIGHT, LetterLayout, make
-from tljax.envs.render import main
+from tljax.envs.episode_gif import main
 from tljax.envs.rendering import _AGENT, _REGION, CELL
 
 

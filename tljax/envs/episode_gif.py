@@ -1,7 +1,7 @@
 """Writes a random-policy episode of a tljax env as a GIF or PNG frames.
 
-    python -m tljax.envs.render --env Letter-7x7 --out episode.gif
-    python -m tljax.envs.render --env Maze-11x11 --out frames/ --steps 40 --seed 3 --ascii
+    python -m tljax.envs.episode_gif --env Letter-7x7 --out episode.gif
+    python -m tljax.envs.episode_gif --env Maze-11x11 --out frames/ --steps 40 --seed 3 --ascii
 
 An ``--out`` ending in ``.gif`` gets one animated GIF; anything else is a folder of
 ``frame_000.png``... Needs Pillow (the ``experiments`` extra).
