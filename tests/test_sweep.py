@@ -157,11 +157,19 @@ def _spec_with(total: int) -> object:
     return parse_spec(SPEC, {"total_iterations": total})
 
 
-def test_sweep_outputs_and_exact_resume(tmp_path):
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+    """``(results, out dir)`` of the one-process sweep of ``SPEC`` to 100 iterations, that the
+    resumed and the multi-device runs are compared with."""
+    out = str(tmp_path_factory.mktemp("sweep") / "whole")
+    return run_sweep(_spec_with(2 * CHUNK), out, progress=False, final_episodes=32), out
+
+
+def test_sweep_outputs_and_exact_resume(whole, tmp_path):
     """One sweep of 100 iterations against 50 then ``--resume`` to 100: the same log, the same
     member shields bit for bit; every output is written and a member is a shield."""
-    whole, broken = str(tmp_path / "whole"), str(tmp_path / "broken")
-    results = run_sweep(_spec_with(2 * CHUNK), whole, progress=False, final_episodes=32)
+    results, whole = whole
+    broken = str(tmp_path / "broken")
     run_sweep(_spec_with(CHUNK), broken, progress=False, final_episodes=32)
     with pytest.raises(ValueError, match="already holds a sweep's checkpoints"):
         run_sweep(_spec_with(2 * CHUNK), broken, progress=False, final_episodes=32)
@@ -227,46 +235,36 @@ def test_cli_refuses_a_shape_field_before_compiling(tmp_path, capsys):
 
 TWO_DEVICES = """
 import json
-import jax, numpy as np
-from tljax.agents import checkpoint
+import jax
 from tljax.agents.sweep_runner import run_sweep
-from tljax.agents.sweep_spec import SWEEPABLE, parse_spec
+from tljax.agents.sweep_spec import parse_spec
 assert jax.device_count() == 2, jax.devices()
 spec = parse_spec(json.loads({spec!r}), {{"total_iterations": 100}})
-out = {{}}
-for devices in (1, 2):
-    res = run_sweep(spec, {root!r} + f"/d{{devices}}", devices=devices, progress=False,
-                    final_episodes=32)
-    params = [checkpoint.restore_params({root!r} + f"/d{{devices}}/members/{{i}}")[0]
-              for i in range(2)]
-    out[devices] = (res, params)
-diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-           for i in range(2)
-           for a, b in zip(jax.tree.leaves(out[1][1][i]), jax.tree.leaves(out[2][1][i])))
-print(json.dumps({{
-    "devices": [out[1][0]["devices"], out[2][0]["devices"]],
-    "success": [[m["success_per_level"] for m in out[d][0]["members"]] for d in (1, 2)],
-    "levels": [[m["level"] for m in out[d][0]["members"]] for d in (1, 2)],
-    "max_param_diff": diff,
-}}))
+run_sweep(spec, {out!r}, devices=2, progress=False, final_episodes=32)
 """
 
 
-def test_two_forced_devices_match_one(tmp_path):
+def test_two_forced_devices_match_one(whole, tmp_path):
     """The members split over two CPU devices (``shard_map``) train as on one: the same levels
     and final scores, parameters equal to float rounding (each device vectorises its half of
     the members, one device all of them, so XLA may order a reduction differently)."""
+    single, single_dir = whole
     env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")
            + " --xla_force_host_platform_device_count=2"}  # fmt: skip
-    script = TWO_DEVICES.format(spec=json.dumps(SPEC), root=str(tmp_path))
+    out = str(tmp_path / "two")
+    script = TWO_DEVICES.format(spec=json.dumps(SPEC), out=out)
     done = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    line = json.loads(done.stdout.strip().splitlines()[-1])
-    assert line["devices"] == [1, 2]
-    assert line["levels"][0] == line["levels"][1]
-    assert line["success"][0] == line["success"][1]
-    assert line["max_param_diff"] <= 1e-5, line
+    with open(os.path.join(out, "results.json")) as f:
+        two = json.load(f)
+    assert (single["devices"], two["devices"]) == (1, 2)
+    for key in ("success_per_level", "level", "iterations", "updates"):
+        assert [m[key] for m in two["members"]] == [m[key] for m in single["members"]], key
+    for i in range(2):
+        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
+        b, _ = checkpoint.restore_params(os.path.join(single_dir, "members", str(i)))
+        chex.assert_trees_all_close(a, b, atol=1e-5)
 
 
 def _free_port() -> int:
@@ -295,28 +293,45 @@ def _two_processes(args: list[str], tmp_path) -> None:
         assert proc.returncode == 0, err[-3000:]
 
 
-def test_two_processes_resume_and_match_one(tmp_path):
+def _assert_matches_one_process(out: str, whole) -> None:
+    """The 2-process job in ``out`` gives the one-process sweep's levels and scores, its log's
+    members, and its shields to float rounding."""
+    single, single_dir = whole
+    with open(os.path.join(out, "results.json")) as f:
+        job = json.load(f)
+    assert job["processes"] == 2 and job["devices"] == 2
+    for key in ("success_per_level", "level", "iterations", "updates"):
+        assert [m[key] for m in job["members"]] == [m[key] for m in single["members"]], key
+    assert [int(r["member"]) for r in _log_rows(out)] == [0, 1, 0, 1]
+    for i in range(2):
+        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
+        b, _ = checkpoint.restore_params(os.path.join(single_dir, "members", str(i)))
+        chex.assert_trees_all_close(a, b, atol=1e-5)
+
+
+def test_two_processes_match_one(whole, tmp_path):
     """A 2-process job (jax.distributed, gloo on CPU, members split across the processes,
-    orbax checkpoints written by both) run to 50 iterations and resumed to 100 gives the
-    one-process sweep's levels and scores, and its shields to float rounding."""
+    orbax checkpoints written by both) run to 100 iterations gives the one-process sweep's
+    levels and scores, and its shields to float rounding."""
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(json.dumps(SPEC))
+    out = str(tmp_path / "job")
+    _two_processes(["--spec", str(spec_file), "--out", out, "--final-episodes", "32",
+                    "--total-iterations", str(2 * CHUNK)], tmp_path)  # fmt: skip
+    _assert_matches_one_process(out, whole)
+
+
+@pytest.mark.slow
+def test_two_processes_resume_and_match_one(whole, tmp_path):
+    """The same job run to 50 iterations and resumed to 100 (each process restoring its
+    members from the multi-process checkpoint) ends as the one-process sweep does."""
     spec_file = tmp_path / "spec.json"
     spec_file.write_text(json.dumps(SPEC))
     out = str(tmp_path / "job")
     common = ["--spec", str(spec_file), "--out", out, "--final-episodes", "32"]
     _two_processes([*common, "--total-iterations", str(CHUNK)], tmp_path)
     _two_processes([*common, "--total-iterations", str(2 * CHUNK), "--resume"], tmp_path)
-    with open(os.path.join(out, "results.json")) as f:
-        job = json.load(f)
-    assert job["processes"] == 2 and job["devices"] == 2
-    single = run_sweep(_spec_with(2 * CHUNK), str(tmp_path / "one"), progress=False,
-                       final_episodes=32)  # fmt: skip
-    for key in ("success_per_level", "level", "iterations", "updates"):
-        assert [m[key] for m in job["members"]] == [m[key] for m in single["members"]], key
-    assert [int(r["member"]) for r in _log_rows(out)] == [0, 1, 0, 1]
-    for i in range(2):
-        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
-        b, _ = checkpoint.restore_params(os.path.join(tmp_path, "one", "members", str(i)))
-        chex.assert_trees_all_close(a, b, atol=1e-5)
+    _assert_matches_one_process(out, whole)
 
 
 def test_shipped_sweep_specs_parse():
