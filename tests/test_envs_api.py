@@ -205,6 +205,33 @@ def test_task_wrapper_online_flags_violation_at_episode_end():
     assert bool(truncated) and bool(info["satisfied"]) and not bool(info["violation"])
 
 
+def test_task_step_rules_of_both_modes():
+    """``task_step``, the rules the TaskWrapper and pre-training share: in "pretrain" only the
+    task's satisfaction terminates (reward 1), an env's end without it is a truncation, and one
+    with it is not; "online" hands the env's reward and ends through."""
+    from tljax.envs import task_step
+    from tljax.logic import encode
+
+    task = encode(MTA.parse("a | bc", "abc"), max_paths=2, max_depth=2)
+    cases = {  # (letter, env terminated, env truncated) -> pretrain's (reward, term, trunc)
+        (2, False, False): (0.0, False, False),
+        (2, True, False): (0.0, False, True),
+        (1, False, True): (0.0, False, True),
+        (0, False, False): (1.0, True, False),
+        (0, True, True): (1.0, True, False),
+    }
+    for (letter, term, trunc), expected in cases.items():
+        args = (task, jnp.int32(letter), jnp.float32(0.5), jnp.bool_(term), jnp.bool_(trunc))
+        after, done, reward, terminated, truncated = task_step(*args)
+        assert bool(done) == (letter == 0)
+        assert (float(reward), bool(terminated), bool(truncated)) == expected
+        _, _, reward, terminated, truncated = task_step(*args, "online")
+        assert (float(reward), bool(terminated), bool(truncated)) == (0.5, term, trunc)
+    no = jnp.bool_(False)
+    after, done, *_ = task_step(task, jnp.int32(1), jnp.float32(0.0), no, no)
+    assert np.asarray(after.pointers).tolist() == [0, 1] and not bool(done)
+
+
 def test_task_wrapper_samples_levels_and_vmaps():
     base, _ = make("Maze-11x11")
     env = TaskWrapper(base, mode="pretrain")

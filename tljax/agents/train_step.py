@@ -26,11 +26,11 @@ from tljax.agents.train_setup import (
     step_envs,
     task_q,
 )
-from tljax.logic import progress, remaining_suffixes, satisfied
+from tljax.envs.wrappers import task_step
+from tljax.logic import remaining_suffixes
 from tljax.networks.shield import stack_params
 
-_progress = jax.vmap(progress)
-_satisfied = jax.vmap(satisfied)
+_task_step = jax.vmap(task_step)  # the TaskWrapper's "pretrain" episode rules
 _suffixes = jax.vmap(remaining_suffixes)
 
 
@@ -113,14 +113,15 @@ def step_at(
     action = jnp.where(explore, random_action, policy.greedy(key_act, q, mask))
 
     # 2. env step and task progress
-    next_obs, env_state, _, _, env_truncated, info = step_envs(
+    next_obs, env_state, env_reward, env_terminated, env_truncated, info = step_envs(
         setup, jax.random.split(key_env, n_envs), envs.env_state, action, setup.train_params
     )
     letter = info["letter"].astype(jnp.int32)
-    next_task = _progress(envs.task, letter)
-    success = _satisfied(next_task)
+    next_task, success, _, terminated, truncated = _task_step(
+        envs.task, letter, env_reward, env_terminated.astype(bool), env_truncated.astype(bool)
+    )
     t_next = envs.t + 1
-    done = success | (t_next >= horizon) | env_truncated.astype(bool)
+    done = terminated | truncated | (t_next >= horizon)
     rows = jnp.arange(n_envs)
     t_slot = jnp.minimum(envs.t, horizon - 1)
     envs = envs.replace(

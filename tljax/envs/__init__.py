@@ -32,7 +32,13 @@ from tljax.envs.maze import (
 from tljax.envs.registry import make, registered_envs
 from tljax.envs.toy import ToyLetterEnv, ToyParams, ToyState
 from tljax.envs.types import ACTION_NAMES, DOWN, LEFT, NO_LETTER, RIGHT, UP, Environment, Wrapper
-from tljax.envs.wrappers import AutoResetWrapper, TaskEnvState, TaskParams, TaskWrapper
+from tljax.envs.wrappers import (
+    AutoResetWrapper,
+    TaskEnvState,
+    TaskParams,
+    TaskWrapper,
+    task_step,
+)
 
 __all__ = [
     "ACTION_NAMES",
@@ -67,4 +73,5 @@ __all__ = [
     "registered_envs",
     "render_letter",
     "render_maze",
+    "task_step",
 ]

@@ -84,6 +84,33 @@ class AutoResetWrapper(Wrapper):
         return state, reward, terminated, truncated, info
 
 
+def task_step(
+    task: TaskState,
+    letter: jax.Array,
+    env_reward: jax.Array,
+    env_terminated: jax.Array,
+    env_truncated: jax.Array,
+    mode: Literal["pretrain", "online"] = "pretrain",
+) -> tuple[TaskState, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The episode rules of a task over one env step (unbatched; ``jax.vmap`` it for [N]).
+
+    The task advances on the entered ``letter`` (int[], -1: none). ``"pretrain"``: reward 1.0 on
+    satisfying the task, which terminates the episode (and only it does); an env termination or
+    truncation with the task unsatisfied is a truncation, since the task's value does not end
+    there. ``"online"``: the env's reward, termination and truncation.
+
+    Returns:
+        ``(task, satisfied bool[], reward float32[] (online: the env's as it is), terminated
+        bool[], truncated bool[])``.
+    """
+    task = progress(task, letter)
+    done_task = satisfied(task)
+    if mode == "pretrain":
+        return (task, done_task, done_task.astype(jnp.float32), done_task,
+                (env_truncated | env_terminated) & ~done_task)  # fmt: skip
+    return task, done_task, env_reward, env_terminated, env_truncated
+
+
 class TaskParams(struct.PyTreeNode):
     """Parameters of :class:`TaskWrapper`.
 
@@ -240,14 +267,10 @@ class TaskWrapper(Wrapper):
         env_state, env_reward, env_terminated, env_truncated, info = self.env.step_state(
             key, state.env, action, params.env
         )
-        task = progress(state.task, info["letter"])
-        done_task = satisfied(task)
-        if self.mode == "pretrain":
-            reward = done_task.astype(jnp.float32)
-            terminated = done_task
-            truncated = (env_truncated | env_terminated) & ~done_task
-        else:
-            reward, terminated, truncated = env_reward, env_terminated, env_truncated
+        task, done_task, reward, terminated, truncated = task_step(
+            state.task, info["letter"], env_reward, env_terminated, env_truncated, self.mode
+        )
+        if self.mode == "online":
             info = dict(info, violation=(terminated | truncated) & ~done_task)
         info = dict(info, satisfied=done_task, task=task)
         return TaskEnvState(env=env_state, task=task), reward, terminated, truncated, info
