@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_EXP := $(VENV)/.installed-experiments
 STAMP_BENCH := $(VENV)/.installed-bench
 
-.PHONY: test test-slow pretrain sweep online bench lint browser-deps experiments experiments-automata experiments-online clean
+.PHONY: test test-quick test-slow pretrain sweep online bench lint browser-deps experiments experiments-automata experiments-online clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,11 @@ $(STAMP_BENCH): $(STAMP_EXP)
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
+
+# The default run without its heaviest tests (marked "heavy"), for a quick loop while working;
+# CI and a change's last check run `make test`.
+test-quick: $(STAMP)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not heavy" --durations=10
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -25,6 +25,7 @@ def test_target_scores_are_the_top_level_mixed_phase_evaluations():
     assert not target_reached([0.9, 0.9], config.replace(target_success=None))
 
 
+@pytest.mark.heavy
 def test_the_early_stop_ends_a_run_when_the_target_is_reached_and_not_before(tmp_path):
     import csv
 

@@ -102,6 +102,7 @@ def uncertain_runs(tmp_path_factory):
     return base, whole, resumed
 
 
+@pytest.mark.heavy
 def test_the_budget_is_never_exceeded_and_the_file_says_which_episodes_were_settled(
     uncertain_runs,
 ):

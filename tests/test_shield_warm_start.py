@@ -22,6 +22,7 @@ def _bytes(directory) -> int:
     return sum(f.stat().st_size for f in directory.rglob("*") if f.is_file())
 
 
+@pytest.mark.heavy
 def test_a_state_exported_without_its_replay_carries_a_run_on(trained, tmp_path):
     """``export_state`` writes a run's newest state but for its replay; ``init_from`` on it
     restores the rest, refills an empty replay for ``buffer_capacity / num_envs`` iterations
@@ -98,6 +99,7 @@ def test_a_state_exported_without_its_replay_carries_a_run_on(trained, tmp_path)
     assert all(jax.tree.leaves(moved))
 
 
+@pytest.mark.heavy
 def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
     """``init_params`` starts a fresh run of its config (iteration 0, empty replay, fresh
     optimiser, envs and keys of its seed) whose online, target and averaged networks are a saved

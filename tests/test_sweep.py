@@ -100,6 +100,7 @@ def swept():
     return spec, state, metrics
 
 
+@pytest.mark.heavy
 def test_members_follow_their_single_runs(swept, trained):
     """Each member of a vmapped sweep follows the single run of its own config: member 0 is
     TINY's run (the ``trained`` fixture), member 1 a run of another seed, rate and discount.
@@ -165,6 +166,7 @@ def whole(tmp_path_factory):
     return run_sweep(_spec_with(2 * CHUNK), out, progress=False, final_episodes=32), out
 
 
+@pytest.mark.heavy
 def test_sweep_outputs_and_exact_resume(whole, tmp_path):
     """One sweep of 100 iterations against 50 then ``--resume`` to 100: the same log, the same
     member shields bit for bit; every output is written and a member is a shield."""
@@ -244,6 +246,7 @@ run_sweep(spec, {out!r}, devices=2, progress=False, final_episodes=32)
 """
 
 
+@pytest.mark.heavy
 def test_two_forced_devices_match_one(whole, tmp_path):
     """The members split over two CPU devices (``shard_map``) train as on one: the same levels
     and final scores, parameters equal to float rounding (each device vectorises its half of
@@ -309,6 +312,7 @@ def _assert_matches_one_process(out: str, whole) -> None:
         chex.assert_trees_all_close(a, b, atol=1e-5)
 
 
+@pytest.mark.heavy
 def test_two_processes_match_one(whole, tmp_path):
     """A 2-process job (jax.distributed, gloo on CPU, members split across the processes,
     orbax checkpoints written by both) run to 100 iterations gives the one-process sweep's
@@ -345,6 +349,7 @@ def test_shipped_sweep_specs_parse():
         assert len(spec.members) >= 2, name
 
 
+@pytest.mark.heavy
 def test_the_sweep_ends_once_every_member_reached_its_target(tmp_path):
     """With ``target_success``, the sweep stops after the chunk in which the last member first
     reaches it, read independently from the log (the members start in the mixed phase, where
