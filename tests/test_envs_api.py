@@ -230,6 +230,8 @@ def test_task_step_rules_of_both_modes():
     no = jnp.bool_(False)
     after, done, *_ = task_step(task, jnp.int32(1), jnp.float32(0.0), no, no)
     assert np.asarray(after.pointers).tolist() == [0, 1] and not bool(done)
+    with pytest.raises(ValueError, match="mode"):
+        task_step(task, jnp.int32(1), jnp.float32(0.0), no, no, "train")
 
 
 def test_task_wrapper_samples_levels_and_vmaps():

@@ -102,7 +102,12 @@ def task_step(
     Returns:
         ``(task, satisfied bool[], reward float32[] (online: the env's as it is), terminated
         bool[], truncated bool[])``.
+
+    Raises:
+        ValueError: an unknown ``mode``.
     """
+    if mode not in ("pretrain", "online"):
+        raise ValueError(f"mode must be 'pretrain' or 'online', got {mode!r}")
     task = progress(task, letter)
     done_task = satisfied(task)
     if mode == "pretrain":
