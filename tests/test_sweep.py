@@ -235,6 +235,21 @@ def test_cli_refuses_a_shape_field_before_compiling(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def _assert_members_match(out: str, whole) -> dict:
+    """The sweep in ``out`` ends as the one-process ``whole`` does: each member's scores, level,
+    iterations and updates, and its shield to float rounding. Returns its ``results.json``."""
+    single, single_dir = whole
+    with open(os.path.join(out, "results.json")) as f:
+        job = json.load(f)
+    for key in ("success_per_level", "level", "iterations", "updates"):
+        assert [m[key] for m in job["members"]] == [m[key] for m in single["members"]], key
+    for i in range(2):
+        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
+        b, _ = checkpoint.restore_params(os.path.join(single_dir, "members", str(i)))
+        chex.assert_trees_all_close(a, b, atol=1e-5)
+    return job
+
+
 TWO_DEVICES = """
 import json
 import jax
@@ -251,7 +266,7 @@ def test_two_forced_devices_match_one(whole, tmp_path):
     """The members split over two CPU devices (``shard_map``) train as on one: the same levels
     and final scores, parameters equal to float rounding (each device vectorises its half of
     the members, one device all of them, so XLA may order a reduction differently)."""
-    single, single_dir = whole
+    single, _ = whole
     env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")
            + " --xla_force_host_platform_device_count=2"}  # fmt: skip
     out = str(tmp_path / "two")
@@ -259,15 +274,8 @@ def test_two_forced_devices_match_one(whole, tmp_path):
     done = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    with open(os.path.join(out, "results.json")) as f:
-        two = json.load(f)
+    two = _assert_members_match(out, whole)
     assert (single["devices"], two["devices"]) == (1, 2)
-    for key in ("success_per_level", "level", "iterations", "updates"):
-        assert [m[key] for m in two["members"]] == [m[key] for m in single["members"]], key
-    for i in range(2):
-        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
-        b, _ = checkpoint.restore_params(os.path.join(single_dir, "members", str(i)))
-        chex.assert_trees_all_close(a, b, atol=1e-5)
 
 
 def _free_port() -> int:
@@ -299,17 +307,9 @@ def _two_processes(args: list[str], tmp_path) -> None:
 def _assert_matches_one_process(out: str, whole) -> None:
     """The 2-process job in ``out`` gives the one-process sweep's levels and scores, its log's
     members, and its shields to float rounding."""
-    single, single_dir = whole
-    with open(os.path.join(out, "results.json")) as f:
-        job = json.load(f)
+    job = _assert_members_match(out, whole)
     assert job["processes"] == 2 and job["devices"] == 2
-    for key in ("success_per_level", "level", "iterations", "updates"):
-        assert [m[key] for m in job["members"]] == [m[key] for m in single["members"]], key
     assert [int(r["member"]) for r in _log_rows(out)] == [0, 1, 0, 1]
-    for i in range(2):
-        a, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
-        b, _ = checkpoint.restore_params(os.path.join(single_dir, "members", str(i)))
-        chex.assert_trees_all_close(a, b, atol=1e-5)
 
 
 @pytest.mark.heavy

@@ -125,9 +125,7 @@ def save(directory: str, state: Any, meta: dict[str, Any], *, replay: bool = Tru
     if not replay:
         state, meta = state.replace(replay=None), {**meta, "without_replay": True}
     items = {"state": _fields(keys_to_data(state)), "params": shield_params(state)}
-    return _save(
-        directory, step, meta, **{k: ocp.args.StandardSave(_on_host(v)) for k, v in items.items()}
-    )
+    return _save(directory, step, meta, **items)
 
 
 def save_params(
@@ -146,9 +144,7 @@ def save_params(
     """
     if latest_step(directory, local=local) is not None:
         raise ValueError(f"{directory!r} already holds a checkpoint; pick another dir")
-    return _save(
-        directory, step, meta, local=local, params=ocp.args.StandardSave(_on_host(params))
-    )
+    return _save(directory, step, meta, local=local, params=params)
 
 
 def save_tree(directory: str, state: Any, meta: dict[str, Any], step: int) -> int:
@@ -158,8 +154,7 @@ def save_tree(directory: str, state: Any, meta: dict[str, Any], step: int) -> in
     Returns:
         The step written.
     """
-    state_item = ocp.args.StandardSave(_on_host(_fields(keys_to_data(state))))
-    return _save(directory, step, meta, state=state_item)
+    return _save(directory, step, meta, state=_fields(keys_to_data(state)))
 
 
 def _on_host(tree: Any) -> Any:
@@ -176,8 +171,9 @@ def _on_host(tree: Any) -> Any:
 def _save(
     directory: str, step: int, meta: dict[str, Any], local: bool = False, **items: Any
 ) -> int:
-    """Writes ``items`` (orbax save args by item name) and ``meta`` (with the step as its
-    ``iteration``) as ``step``, synchronously (``local``: see :func:`save_params`)."""
+    """Writes ``items`` (pytrees by item name, through :func:`_on_host`) and ``meta`` (with the
+    step as its ``iteration``) as ``step``, synchronously (``local``: see :func:`save_params`)."""
+    items = {name: ocp.args.StandardSave(_on_host(tree)) for name, tree in items.items()}
     meta_item = ocp.args.JsonSave({**meta, "iteration": step})
     with _manager(directory, local=local) as manager:
         manager.save(step, args=ocp.args.Composite(**items, meta=meta_item), force=True)
