@@ -1,9 +1,9 @@
 """The cost of writing observations alone: ``obs + 1`` on ``uint8[N, *shape]`` in a scan.
 
 A floor for ``benchmarks/envs.py``: whatever an env computes, every step writes its observation.
-On XLA's CPU backend the loop emitted for a small odd-shaped trailing block (``7x7x10``,
-``11x11x14``) runs several times slower per byte than the same bytes as one flat row, so this
-prints both, beside navix's ``8x8x3``. One JSON line per shape.
+On XLA's CPU backend the loop emitted for the envs' shapes (``7x7x10``, ``11x11x14``) runs about
+4x slower per byte than for the same bytes with a long last axis (``7x70``, ``11x154``, one flat
+row); navix's ``8x8x3`` runs at the fast rate. This prints each. One JSON line per shape.
 
     python benchmarks/obs_write.py [--n 4096] [--steps 100] [--repeats 5]
 """
@@ -21,8 +21,10 @@ import jax.numpy as jnp
 
 SHAPES = {
     "Letter-7x7": (7, 7, 10),
+    "Letter-7x7 rows": (7, 70),
     "Letter-7x7 flat": (490,),
     "Maze-11x11": (11, 11, 14),
+    "Maze-11x11 rows": (11, 154),
     "Maze-11x11 flat": (1694,),
     "navix-Empty-8x8": (8, 8, 3),
 }

@@ -11,7 +11,8 @@ Layout (sampled inside jit from a key, uniform over valid layouts by rejection):
 * The agent starts on an empty cell outside the region.
 * Validity: every letter cell, and the region, can be reached from the start without stepping
   on any letter cell (a letter cell may be the last cell of the path). Layouts that fail this are
-  redrawn (``lax.while_loop``; about 9 in 10 draws pass with the defaults).
+  redrawn (about 9 in 10 draws pass with the defaults); under ``vmap`` only the refused lanes
+  are (:mod:`tljax.envs.rejection`).
 * The map wraps at the edges (a torus, as in LTL2Action's LetterEnv). There are no walls, so every
   move changes the cell, and entering a letter cell is an event even when the letter is the same
   as the one just left.
@@ -46,6 +47,7 @@ from tljax.envs.grid import (
     select_by_action,
     shift_view,
 )
+from tljax.envs.rejection import rejection_sample
 from tljax.envs.rendering import ascii_letter_cells, render_letter_cells
 from tljax.envs.types import MOVES, NO_LETTER, Environment, move_offsets
 
@@ -150,6 +152,8 @@ class LetterEnv(Environment[LetterParams, LetterState]):
         self.num_letter_cells = num_letter_cells
         self.reward_shape = (region_rows, region_cols)
         self.name = f"Letter-{height}x{width}"
+        # Under vmap only the refused lanes are redrawn (same layouts as the plain loop).
+        self._sample_valid = rejection_sample(self._draw_layout)
 
     # ----------------------------------------------------------------------------------- params
     def default_params(self) -> LetterParams:
@@ -189,7 +193,7 @@ class LetterEnv(Environment[LetterParams, LetterState]):
         return layout, letter_layout_valid(layout)
 
     def sample_layout(self, key: jax.Array) -> LetterLayout:
-        """A layout drawn uniformly among valid ones (rejection inside ``lax.while_loop``).
+        """A layout drawn uniformly among valid ones (rejection, :mod:`tljax.envs.rejection`).
 
         Args:
             key: a PRNG key.
@@ -198,18 +202,7 @@ class LetterEnv(Environment[LetterParams, LetterState]):
             A :class:`LetterLayout` (``letters`` int8[H, W], ``reward_region`` bool[H, W],
             ``agent_start`` int32[2]).
         """
-        key_first, key_rest = jax.random.split(key)
-        layout, valid = self._draw_layout(key_first)
-
-        def redraw(carry):
-            key, _, _ = carry
-            key, key_draw = jax.random.split(key)
-            layout, valid = self._draw_layout(key_draw)
-            return key, layout, valid
-
-        # Under vmap the loop runs until every lane holds a valid layout (~5 draws for 4096 lanes).
-        _, layout, _ = jax.lax.while_loop(lambda c: ~c[2], redraw, (key_rest, layout, valid))
-        return layout
+        return self._sample_valid(key)
 
     def make_layout_pool(self, key: jax.Array, params: LetterParams, size: int) -> LetterParams:
         """``params`` with the initial states of ``size`` pre-sampled layouts, drawn by ``reset``.

@@ -49,6 +49,7 @@ from flax import struct
 from tljax.envs.cells import EMPTY, FIRST_LETTER, NUM_DOORS, WALL, door_code, key_code
 from tljax.envs.grid import (
     absolute,
+    argsort_small,
     centre_plane,
     draw_from_pool,
     egocentric,
@@ -220,7 +221,7 @@ class MazeEnv(Environment[MazeParams, MazeState]):
 
         offsets = uniform_int(u["offsets"], rs)
         corridors = self.corridor_cells(offsets)
-        locked = jnp.argsort(u["locked"])[:NUM_DOORS]  # corridors of door 0 and door 1
+        locked = argsort_small(u["locked"])[:NUM_DOORS]  # corridors of door 0 and door 1
         is_locked = jnp.zeros((4,), jnp.bool_).at[locked].set(True)
 
         agent_room = uniform_int(u["agent_room"][0], NUM_ROOMS)
@@ -240,7 +241,7 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         # Letters: one per room, the rest in random rooms, shuffled among letters.
         extra = uniform_int(u["extra"], NUM_ROOMS)
         letter_rooms = jnp.concatenate([jnp.arange(NUM_ROOMS, dtype=jnp.int32), extra])[
-            jnp.argsort(u["letter_order"])
+            argsort_small(u["letter_order"])
         ]
         # Items in order: letters, keys, agent. Each takes the next free slot of its room, slots
         # being a random order of the room's cells.
@@ -254,7 +255,7 @@ class MazeEnv(Environment[MazeParams, MazeState]):
         )
         member = jax.nn.one_hot(item_rooms, NUM_ROOMS, dtype=jnp.int32)  # [items, rooms]
         slots = jnp.sum((jnp.cumsum(member, axis=0) - member) * member, axis=1)
-        cell_orders = jnp.argsort(u["cells"].reshape(NUM_ROOMS, rs * rs), axis=1)
+        cell_orders = argsort_small(u["cells"].reshape(NUM_ROOMS, rs * rs))
         local = cell_orders[item_rooms, slots]
         rows = 1 + local // rs + (item_rooms // 2) * (rs + 1)
         cols = 1 + local % rs + (item_rooms % 2) * (rs + 1)
