@@ -152,8 +152,10 @@ class LetterEnv(Environment[LetterParams, LetterState]):
         self.num_letter_cells = num_letter_cells
         self.reward_shape = (region_rows, region_cols)
         self.name = f"Letter-{height}x{width}"
-        # Under vmap only the refused lanes are redrawn (same layouts as the plain loop).
-        self._sample_valid = rejection_sample(self._draw_layout)
+        # Under vmap only the refused lanes are redrawn (same layouts as the plain loop). One
+        # block size: each size compiles another copy of the draw (two sizes added 2.3 s to the
+        # compile of a 2000-episode evaluation, one 0.5 s, for the same run time).
+        self._sample_valid = rejection_sample(self._draw_layout, blocks=(16,))
 
     # ----------------------------------------------------------------------------------- params
     def default_params(self) -> LetterParams:
