@@ -3,8 +3,9 @@
 An auto-reset written as ``where(done, reset(key), stepped)`` computes a reset for every env on
 every step once it is vmapped, because ``vmap`` turns ``lax.cond`` into a select of both
 branches. Sampling a fresh layout costs a few microseconds per env on a CPU (Letter about 5,
-Maze about 2), against well under 0.5 us for a step, so that reset dominated whole rollouts
-(about 100x slower than with a layout pool).
+Maze about 2), against well under 0.5 us for a step, so that reset made whole rollouts many times
+slower than with a layout pool (Letter about 30x, Maze about 4x: ``benchmarks/envs.py --reset
+fresh-select pool``).
 
 :func:`masked_reset` keeps the one-env meaning (``lax.cond``) and gives the function a batching
 rule (``jax.custom_batching.custom_vmap``): under ``vmap`` it lists the done lanes
