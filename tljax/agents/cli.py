@@ -82,6 +82,12 @@ def register(subparsers) -> None:
     p.add_argument("--chunk-iterations", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--final-episodes", type=int, default=500)
+    p.add_argument("--devices", type=int, default=1,
+                   help="split the envs over this many of the devices JAX sees (default 1); "
+                        "the update runs whole on each")
+    p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="on a CPU backend, present its cores as N devices (jax_num_cpu_devices), "
+                        "so that --devices can split the envs over them")
     p.add_argument("--no-progress", action="store_true", help="hide the tqdm bar")
     p.set_defaults(func=run_pretrain)
 
@@ -181,6 +187,13 @@ def run_pretrain(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"pretrain: {error}", file=sys.stderr)
         return 2
+    if args.cpu_devices is not None:
+        if args.cpu_devices < 1:
+            print(f"pretrain: --cpu-devices must be >= 1, got {args.cpu_devices}", file=sys.stderr)
+            return 2
+        import jax
+
+        jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is used
     out = args.out or os.path.join("runs", f"{config.env.split('-')[0].lower()}-shield")
     if args.ablation != "none" and args.out is None:
         out = f"{out}-{args.ablation}"
@@ -189,7 +202,7 @@ def run_pretrain(args: argparse.Namespace) -> int:
             config, out, resume=args.resume, init_from=args.init_from,
             init_params=args.init_params,
             progress=not args.no_progress,
-            final_episodes=args.final_episodes,
+            final_episodes=args.final_episodes, devices=args.devices,
         )  # fmt: skip
     except ValueError as error:
         print(f"pretrain: {error}", file=sys.stderr)

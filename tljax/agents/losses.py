@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import optax
 
 from tljax.agents.dqn import bootstrap_q, n_step_target, path_status, td_loss
+from tljax.agents.env_sharding import split_batch
 from tljax.agents.records import TrainState, Transition
 from tljax.agents.replay import replay_sample
 from tljax.agents.train_setup import TrainSetup, allowed
@@ -71,7 +72,7 @@ def apply_update(
     ``ema_tau``, the Polyak average of the online parameters.
     """
     config = setup.config
-    batch = replay_sample(state.replay, key, config.batch_size)
+    batch = split_batch(replay_sample(state.replay, key, config.batch_size))
     loss, grads = jax.value_and_grad(
         lambda params: shield_loss(setup, params, state.target_params, batch)
     )(state.params)

@@ -8,6 +8,7 @@ exactly where the saved one stopped.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -22,6 +23,7 @@ import numpy as np
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
+from tljax.agents.env_sharding import env_mesh, replicated, state_shardings
 from tljax.agents.evaluation import evaluate_levels, final_evaluation
 from tljax.agents.pretrain import make_train, shield_params
 from tljax.agents.provenance import (
@@ -104,6 +106,7 @@ def pretrain(
     init_params: str | None = None,
     progress: bool = True,
     final_episodes: int = 500,
+    devices: int = 1,
 ) -> dict[str, Any]:
     """Trains a shield, checkpointing into ``out_dir`` after every chunk.
 
@@ -136,6 +139,8 @@ def pretrain(
             checkpoints record ``init_params``; ``resume`` continues such a run like any other.
         progress: show a tqdm bar.
         final_episodes: episodes per level of the final evaluation.
+        devices: split the envs and each update's batch over this many of the devices JAX sees
+            (:mod:`~tljax.agents.env_sharding`; 1: one device, as without it).
 
     Returns:
         The results dict also written to ``results.json``.
@@ -145,9 +150,12 @@ def pretrain(
             fresh run (no ``resume``) into an ``out_dir`` that already holds checkpoints (they
             would be overwritten), raised before anything is written; ``init_from`` without a
             checkpoint or with a config that changes the state's shapes; ``init_params``
-            without a checkpoint or with params that do not fit the config's network; both.
+            without a checkpoint or with params that do not fit the config's network; both;
+            ``devices`` out of range or not dividing ``config.num_envs`` and ``batch_size``.
     """
     from tqdm import tqdm
+
+    mesh = env_mesh(config.num_envs, devices, config.batch_size)  # before anything is written
 
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     if init_from is not None and init_params is not None:
@@ -193,12 +201,19 @@ def pretrain(
     wall_before = 0.0 if new_log else trim_log(log_path, int(state.iteration))
     k = config.chunk_iterations
     updates_from = jnp.int32(origin.get("init_from", {}).get("refill_until", 0))
+    sharded, traced_under = {}, contextlib.nullcontext()
+    if mesh is not None:
+        shardings = state_shardings(state, mesh)
+        state = jax.device_put(state, shardings)
+        sharded = {"out_shardings": (shardings, replicated(mesh))}
+        traced_under = jax.set_mesh(mesh)  # the update splits its batch over it (split_batch)
     t0 = time.perf_counter()
-    chunk = (
-        jax.jit(trainer.make_chunk(k), donate_argnums=0)
-        .lower(state, jnp.int32(k), updates_from)
-        .compile()
-    )
+    with traced_under:
+        chunk = (
+            jax.jit(trainer.make_chunk(k), donate_argnums=0, **sharded)
+            .lower(state, jnp.int32(k), updates_from)
+            .compile()
+        )
     compile_s = time.perf_counter() - t0
     total = config.total_iterations
     scores = []  # what the early stop judges, from the log so that a resume judges the same
@@ -255,6 +270,7 @@ def pretrain(
         "train_wall_s": round(wall_before + train_s, 1),
         "train_wall_s_this_call": round(train_s, 1),
         "compile_s": round(compile_s, 1),
+        "devices": devices,
         "stopped_early": stopped_early,
         "target_success": config.target_success,
         "target_mean": (
