@@ -13,7 +13,6 @@ set here before jax is imported), so they share what one device had to itself.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import statistics
@@ -33,7 +32,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from tljax.agents.config import default_config  # noqa: E402
-from tljax.agents.env_sharding import env_mesh, replicated, state_shardings  # noqa: E402
+from tljax.agents.env_sharding import data_parallel, env_mesh  # noqa: E402
 from tljax.agents.pretrain import make_train  # noqa: E402
 
 
@@ -46,12 +45,7 @@ def main() -> int:
     compiled, states, compile_s = {}, {}, {}
     for devices in (1, ARGS.devices):
         mesh = env_mesh(config.num_envs, devices, config.batch_size)
-        kwargs, placed, traced_under = {}, state, contextlib.nullcontext()
-        if mesh is not None:  # as tljax.agents.runner.pretrain does
-            shardings = state_shardings(state, mesh)
-            placed = jax.device_put(state, shardings)
-            kwargs = {"out_shardings": (shardings, replicated(mesh))}
-            traced_under = jax.set_mesh(mesh)
+        placed, kwargs, traced_under = data_parallel(state, mesh)  # as pretrain --devices does
         start = time.perf_counter()
         fn = jax.jit(trainer.make_chunk(ARGS.chunk), **kwargs)
         with traced_under:

@@ -33,14 +33,13 @@ assert main(["pretrain", *flags, "--total-iterations", "150", "--resume"]) == 0
 pretrain(TINY.replace(total_iterations=150), {one!r}, progress=False, final_episodes=32)
 # What the runner compiles: the envs split over both devices, gradients summed across them.
 import jax.numpy as jnp
-from tljax.agents.env_sharding import env_mesh, replicated, state_shardings
+from tljax.agents.env_sharding import data_parallel, env_mesh
 from tljax.agents.pretrain import make_train
 trainer = make_train(TINY)
 mesh = env_mesh(TINY.num_envs, 2, TINY.batch_size)
-shardings = state_shardings(jax.eval_shape(trainer.init, jax.random.key(0)), mesh)
-state = jax.device_put(jax.jit(trainer.init)(jax.random.key(0)), shardings)
-with jax.set_mesh(mesh):
-    chunk = jax.jit(trainer.make_chunk(4), out_shardings=(shardings, replicated(mesh)))
+state, jit_kwargs, traced_under = data_parallel(jax.jit(trainer.init)(jax.random.key(0)), mesh)
+with traced_under:
+    chunk = jax.jit(trainer.make_chunk(4), **jit_kwargs)
     text = chunk.lower(state, jnp.int32(4), jnp.int32(0)).compile().as_text()
     state, _ = chunk(state, jnp.int32(4), jnp.int32(0))
 obs = state.envs.obs

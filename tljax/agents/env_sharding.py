@@ -11,6 +11,7 @@ takes the forward and backward pass of its share and the gradients are summed ac
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import jax
@@ -62,3 +63,17 @@ def split_batch(batch: Any) -> Any:
 def replicated(mesh: Mesh) -> NamedSharding:
     """The same value on every device of ``mesh``."""
     return NamedSharding(mesh, PartitionSpec())
+
+
+def data_parallel(state: Any, mesh: Mesh | None) -> tuple[Any, dict, Any]:
+    """What a chunk over ``mesh`` needs: ``(state placed on it, jax.jit keyword arguments, the
+    context to trace the chunk in)``; with no mesh, the state as it is, none and a null context.
+
+    The chunk is ``(state, ...) -> (state, metrics)``; its state keeps its shardings from chunk
+    to chunk (so one compile serves them all) and its metrics come back replicated.
+    """
+    if mesh is None:
+        return state, {}, contextlib.nullcontext()
+    shardings = state_shardings(state, mesh)
+    jit_kwargs = {"out_shardings": (shardings, replicated(mesh))}
+    return jax.device_put(state, shardings), jit_kwargs, jax.set_mesh(mesh)

@@ -8,7 +8,6 @@ exactly where the saved one stopped.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import os
@@ -23,7 +22,7 @@ import numpy as np
 
 from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig
-from tljax.agents.env_sharding import env_mesh, replicated, state_shardings
+from tljax.agents.env_sharding import data_parallel, env_mesh
 from tljax.agents.evaluation import evaluate_levels, final_evaluation
 from tljax.agents.pretrain import make_train, shield_params
 from tljax.agents.provenance import (
@@ -201,14 +200,9 @@ def pretrain(
     wall_before = 0.0 if new_log else trim_log(log_path, int(state.iteration))
     k = config.chunk_iterations
     updates_from = jnp.int32(origin.get("init_from", {}).get("refill_until", 0))
-    sharded, traced_under = {}, contextlib.nullcontext()
-    if mesh is not None:
-        shardings = state_shardings(state, mesh)
-        state = jax.device_put(state, shardings)
-        sharded = {"out_shardings": (shardings, replicated(mesh))}
-        traced_under = jax.set_mesh(mesh)  # the update splits its batch over it (split_batch)
+    state, sharded, traced_under = data_parallel(state, mesh)
     t0 = time.perf_counter()
-    with traced_under:
+    with traced_under:  # an update splits its batch over the mesh (split_batch)
         chunk = (
             jax.jit(trainer.make_chunk(k), donate_argnums=0, **sharded)
             .lower(state, jnp.int32(k), updates_from)
