@@ -83,8 +83,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--final-episodes", type=int, default=500)
     p.add_argument("--devices", type=int, default=1,
-                   help="split the envs over this many of the devices JAX sees (default 1); "
-                        "the update runs whole on each")
+                   help="split the envs and each update's batch over this many of the devices "
+                        "JAX sees (default 1)")
     p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="on a CPU backend, present its cores as N devices (jax_num_cpu_devices), "
                         "so that --devices can split the envs over them")

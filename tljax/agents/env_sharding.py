@@ -46,7 +46,7 @@ def state_shardings(state: Any, mesh: Mesh) -> Any:
     """Shardings shaped like ``state`` (a ``TrainState``): ``state.envs`` leaves split along
     their leading (env) axis, every other leaf replicated."""
     split = NamedSharding(mesh, PartitionSpec(DATA_AXIS))
-    whole = NamedSharding(mesh, PartitionSpec())
+    whole = replicated(mesh)
     return jax.tree.map(lambda _: whole, state).replace(
         envs=jax.tree.map(lambda _: split, state.envs)
     )
