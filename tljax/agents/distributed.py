@@ -1,5 +1,5 @@
-"""Multi-process runs on JAX's own runtime (``jax.distributed``): joining a job, and what the
-host loop of every process must agree on.
+"""Multi-process runs on JAX's own runtime (``jax.distributed``): joining a job, the devices a
+run spans, and what the host loop of every process must agree on.
 
 In a job of ``P`` processes each runs the same command; ``jax.devices()`` lists the devices of
 all of them, and an array sharded over those is split across processes. Every process then
@@ -48,6 +48,22 @@ def initialize(
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator, num_processes, process_id)
     return True
+
+
+def first_devices(devices: int) -> list:
+    """The first ``devices`` devices JAX sees (those of every process in a job), the devices a
+    run's one-axis mesh spans.
+
+    Raises:
+        ValueError: ``devices`` outside ``1..jax.device_count()``, named as the ``--devices``
+            flag it comes from.
+    """
+    available = jax.devices()
+    if not 1 <= devices <= len(available):
+        raise ValueError(
+            f"--devices must be in 1..{len(available)} (the devices JAX sees), got {devices}"
+        )
+    return available[:devices]
 
 
 def is_primary() -> bool:

@@ -18,6 +18,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from tljax.agents.distributed import first_devices
+
 DATA_AXIS = "data"  # the envs while acting, the sampled batch in an update
 
 
@@ -28,18 +30,14 @@ def env_mesh(num_envs: int, devices: int, batch_size: int | None = None) -> Mesh
         ValueError: ``devices`` outside ``1..jax.device_count()``, or ``num_envs`` (or
             ``batch_size``) not a multiple of it.
     """
-    available = jax.devices()
-    if not 1 <= devices <= len(available):
-        raise ValueError(
-            f"--devices must be in 1..{len(available)} (the devices JAX sees), got {devices}"
-        )
+    chosen = first_devices(devices)
     if num_envs % devices:
         raise ValueError(f"num_envs={num_envs} does not split evenly over {devices} devices")
     if batch_size is not None and batch_size % devices:
         raise ValueError(f"batch_size={batch_size} does not split evenly over {devices} devices")
     if devices == 1:
         return None
-    return Mesh(np.asarray(available[:devices]), (DATA_AXIS,))
+    return Mesh(np.asarray(chosen), (DATA_AXIS,))
 
 
 def state_shardings(state: Any, mesh: Mesh) -> Any:

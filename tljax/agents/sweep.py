@@ -27,6 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from tljax.agents.checkpoint import keys_to_data, wrap_keys
 from tljax.agents.config import PretrainConfig
+from tljax.agents.distributed import first_devices
 from tljax.agents.evaluation import FINAL_EVAL_KEY_SALT, evaluate
 from tljax.agents.records import Metrics, TrainState
 from tljax.agents.sweep_spec import SweepSpec
@@ -203,19 +204,15 @@ def member_mesh(num_members: int, devices: int | None = None) -> Mesh | None:
         ValueError: more devices than JAX sees, fewer than one, or a member count they do not
             divide.
     """
-    available = jax.devices()
-    devices = len(available) if devices is None else devices
-    if not 1 <= devices <= len(available):
-        raise ValueError(
-            f"--devices must be in 1..{len(available)} (the devices JAX sees), got {devices}"
-        )
+    devices = jax.device_count() if devices is None else devices
+    chosen = first_devices(devices)
     if num_members % devices:
         raise ValueError(
             f"the sweep's {num_members} members do not split evenly over {devices} devices"
         )
     if devices == 1:
         return None
-    return Mesh(np.asarray(available[:devices]), (MEMBER_AXIS,))
+    return Mesh(np.asarray(chosen), (MEMBER_AXIS,))
 
 
 def member_sharding(mesh: Mesh) -> NamedSharding:
