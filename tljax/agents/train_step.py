@@ -261,6 +261,8 @@ def scan_chunk(one_step, state, num_iterations: jax.Array, size: int):
     first ``num_iterations`` (traced) of ``size`` (static) scan steps; the metrics of the
     skipped tail are zeros with ``level = -1``."""
 
+    one_step = jax.jit(one_step)  # traced once: the shapes below and the cond share the trace
+
     def skip(s):
         _, zeros = jax.eval_shape(one_step, s)
         zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
