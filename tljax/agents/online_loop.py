@@ -252,8 +252,10 @@ def run_online(
     agent = make_online(config, network, shield_config, truth_task, env, env_params)
     key = jax.random.key(config.seed)
     state_shapes = jax.eval_shape(agent.init, key)
-    ends_shapes = jax.eval_shape(agent.make_chunk(config.chunk_iterations), state_shapes,
-                                 shield_params)[1]  # fmt: skip
+    # One jitted chunk for the shapes here and the compile below: when the state's types match
+    # these shapes (a fresh run), the compile reuses this trace.
+    chunk_fn = jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)
+    ends_shapes = jax.eval_shape(chunk_fn, state_shapes, shield_params)[1]
     template = {"state": state_shapes, "ends": ends_shapes}
     ends = None  # the last chunk's report (numpy), whose first host.chunk_done are processed
     if resuming:
@@ -295,11 +297,7 @@ def run_online(
 
     t0 = time.perf_counter()
     try:
-        chunk = (
-            jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)
-            .lower(state, shield_params)
-            .compile()
-        )
+        chunk = chunk_fn.lower(state, shield_params).compile()
     except BaseException:
         oracle_impl.close()
         raise
