@@ -1,11 +1,21 @@
 """Test-session settings.
 
 Most of the suite's time is XLA compiling the tiny training configs, and their programs then
-run for well under a second. LLVM's optimisation level 0 halves the compile time of a training
-step (29.7 s to 14.8 s on 2 cores, beside a training run) and about doubles its run time; the
-default suite went from 621 s to 436 s on a fresh clone. It changes no floating-point semantics
-(no fast math either way). Set before any test module imports jax;
-an ``XLA_FLAGS`` already set by the caller is kept and extended.
+run for well under a second. Two XLA flags make that compile cheaper:
+
+* LLVM's optimisation level 0 halves the compile time of a training step (29.7 s to 14.8 s on 2
+  cores, beside a training run) and about doubles its run time; the default suite went from
+  621 s to 436 s on a fresh clone. It changes no floating-point semantics (no fast math either
+  way).
+* ``--xla_cpu_use_fusion_emitters=false`` has XLA:CPU emit its fused loops with the older loop
+  emitters instead of the MLIR fusion emitters: the tiny config's chunk compiles in 4.8 s
+  instead of 9.8 s, and test_shield_branch.py with test_shield_masking.py took 160 s instead of
+  247 s from an empty cache (2026-12-20, beside a training run). 60 iterations of the tiny, the
+  Letter and the Maze default configs gave the same train states and metrics bit for bit with
+  either emitter. The flag exists in every jaxlib the project allows (0.6 to 0.10).
+
+Set before any test module imports jax; an ``XLA_FLAGS`` already set by the caller is kept and
+extended (a flag it already names is left as it says).
 
 Many tests compile the same programs (``pretrain`` on ``TINY`` builds and compiles its chunk and
 its evaluation anew on every call), so the session also keeps JAX's persistent compilation cache
@@ -22,9 +32,9 @@ module.
 import os
 import pathlib
 
-_FLAG = "--xla_backend_optimization_level=0"
-if _FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+for _flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"):
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR",
     str(pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compile"),
