@@ -12,7 +12,9 @@ run for well under a second. Two XLA flags make that compile cheaper:
   instead of 9.8 s, and test_shield_branch.py with test_shield_masking.py took 160 s instead of
   247 s from an empty cache (2026-12-20, beside a training run). 60 iterations of the tiny, the
   Letter and the Maze default configs gave the same train states and metrics bit for bit with
-  either emitter. The flag exists in every jaxlib the project allows (0.6 to 0.10).
+  either emitter. Its programs run slower (a Letter update 10.3-10.7 ms against 7.1-7.2, a
+  Maze update 66-70 against 56-63, beside a training run), so only the tests use it. The flag
+  exists in every jaxlib the project allows (0.6 to 0.10).
 
 Set before any test module imports jax; an ``XLA_FLAGS`` already set by the caller is kept and
 extended (a flag it already names is left as it says).
