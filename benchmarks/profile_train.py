@@ -21,10 +21,10 @@ update XLA fuses across them. Prints JSON lines, one per piece, with ``share_of_
 XLA's compiled update spends its time, op by op: each line is one group of HLO instructions
 (fusion kind, output shape, the jax operation they come from) with its summed milliseconds per
 update and share. The ops of one update run on both cores at once, so the shares are of the
-summed op time (``op_ms_total``, also printed with the update's wall time), not of the wall time.
-The first line also gives XLA's count of one update's floating-point operations and bytes
-accessed (``cost_analysis``). ``--members M`` profiles ``M`` copies of the update under ``vmap``,
-as a sweep runs its members, with every time per member.
+summed op time (``op_ms_total``, printed with the update's wall time over one timed scan), not of
+the wall time. The first line also gives XLA's count of one update's floating-point operations
+and bytes accessed (``cost_analysis``). ``--members M`` profiles ``M`` copies of the update under
+``vmap``, as a sweep runs its members, with every time per member.
 
 ``--matmuls`` instead times the update's largest matrix products alone (outside any loop), in
 float32 and with bfloat16 inputs, and prints their GFLOP/s: how far the update's products are
