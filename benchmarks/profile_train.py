@@ -240,12 +240,12 @@ MATMULS = [(15488, 126, 16), (30976, 36, 16), (9216, 144, 32), (256, 1152, 128),
 def matmul_rates(repeats: int = 20) -> None:
     """Prints the GFLOP/s of each product of :data:`MATMULS`, float32 and bfloat16 inputs."""
     key = jax.random.key(0)
+    fn = jax.jit(lambda a, b: jnp.dot(a, b, preferred_element_type=jnp.float32))
     for rows, inner, cols in MATMULS:
         a = jax.random.normal(key, (rows, inner))
         b = jax.random.normal(key, (inner, cols))
         line = {"benchmark": "matmul_rate", "shape": [rows, inner, cols]}
         for dtype in (jnp.float32, jnp.bfloat16):
-            fn = jax.jit(lambda a, b: jnp.dot(a, b, preferred_element_type=jnp.float32))
             args = (a.astype(dtype), b.astype(dtype))
             jax.block_until_ready(fn(*args))
             seconds = []
