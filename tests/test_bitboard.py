@@ -19,16 +19,21 @@ def from_bits(rows: jax.Array, width: int) -> np.ndarray:
 def test_bit_rows_fill_like_the_boolean_grid(shape):
     height, width = shape
     rng = np.random.default_rng(height * 100 + width)
+
+    @jax.jit
+    def both(start, passable):
+        bits = bitboard.to_bits(passable)
+        with_bits = (bitboard.flood_fill_bits(bitboard.to_bits(start), bits, width),
+                     bitboard.neighbours_any_bits(bits, width))  # fmt: skip
+        return with_bits, (flood_fill(start, passable), neighbours_any(passable))
+
     for _ in range(20):
-        passable = jnp.asarray(rng.random(shape) < 0.6)
-        start = jnp.zeros(shape, bool).at[rng.integers(height), rng.integers(width)].set(True)
-        expected = flood_fill(start, passable)
-        got = bitboard.flood_fill_bits(bitboard.to_bits(start), bitboard.to_bits(passable), width)
-        np.testing.assert_array_equal(from_bits(got, width), np.asarray(expected))
-        np.testing.assert_array_equal(
-            from_bits(bitboard.neighbours_any_bits(bitboard.to_bits(passable), width), width),
-            np.asarray(neighbours_any(passable)),
-        )
+        passable = rng.random(shape) < 0.6
+        start = np.zeros(shape, bool)
+        start[rng.integers(height), rng.integers(width)] = True
+        (filled, neighbours), (expected, expected_neighbours) = both(start, passable)
+        np.testing.assert_array_equal(from_bits(filled, width), np.asarray(expected))
+        np.testing.assert_array_equal(from_bits(neighbours, width), np.asarray(expected_neighbours))
 
 
 def test_too_wide_for_bit_rows_is_a_value_error():
@@ -56,5 +61,5 @@ def test_letter_validity_unchanged_on_raw_draws(sizes):
     np.testing.assert_array_equal(np.asarray(valid), np.asarray(expected))
     assert 0 < int(expected.sum()) < 512  # both answers occur
     np.testing.assert_array_equal(
-        np.asarray(jax.vmap(letter_layout_valid)(layouts)), np.asarray(expected)
+        np.asarray(jax.jit(jax.vmap(letter_layout_valid))(layouts)), np.asarray(expected)
     )

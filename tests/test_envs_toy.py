@@ -28,9 +28,9 @@ def test_toy_is_made_by_name_and_keeps_the_env_contract():
         obs, state, reward, terminated, truncated, info = step(keys, state, actions, params)
     assert info["letter"].dtype == jnp.int32 and not terminated.any() and not truncated.any()
     wrapped = AutoResetWrapper(env)  # no episode ends by itself: the reset never fires
-    _, state_w = jax.vmap(wrapped.reset, in_axes=(0, None))(keys, params)
-    out = jax.vmap(wrapped.step, in_axes=(0, 0, 0, None))(keys, state_w, actions, params)
-    chex.assert_trees_all_equal(out[1], jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+    _, state_w = jax.jit(jax.vmap(wrapped.reset, in_axes=(0, None)))(keys, params)
+    out = jax.jit(jax.vmap(wrapped.step, in_axes=(0, 0, 0, None)))(keys, state_w, actions, params)
+    chex.assert_trees_all_equal(out[1], jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))(
         keys, state_w, actions, params)[1])  # fmt: skip
 
 
@@ -38,15 +38,16 @@ def test_toy_moves_enter_letters_and_stop_at_the_edge():
     env, params = make("Toy-3x3-2")
     grid = jnp.asarray([[-1, 0, -1], [-1, -1, 1], [-1, -1, -1]], jnp.int8)
     state = ToyState(letter_grid=grid, position=jnp.asarray([0, 0], jnp.int32))
-    obs, state, *_, info = env.step(jax.random.key(0), state, jnp.int32(RIGHT), params)
+    step = jax.jit(env.step)
+    obs, state, *_, info = step(jax.random.key(0), state, jnp.int32(RIGHT), params)
     assert int(info["letter"]) == 0 and state.position.tolist() == [0, 1]
     assert obs[2, 2, 0] == 1  # the agent is on letter 0, at the centre of the view
-    _, state, *_, info = env.step(jax.random.key(0), state, jnp.int32(UP), params)
+    _, state, *_, info = step(jax.random.key(0), state, jnp.int32(UP), params)
     assert int(info["letter"]) == -1 and state.position.tolist() == [0, 1]  # off the grid
-    _, state, *_, info = env.step(jax.random.key(0), state, jnp.int32(DOWN), params)
-    _, state, *_, info = env.step(jax.random.key(0), state, jnp.int32(RIGHT), params)
+    _, state, *_, info = step(jax.random.key(0), state, jnp.int32(DOWN), params)
+    _, state, *_, info = step(jax.random.key(0), state, jnp.int32(RIGHT), params)
     assert int(info["letter"]) == 1
-    obs, *_ = env.step(jax.random.key(0), state, jnp.int32(LEFT), params)
+    obs, *_ = step(jax.random.key(0), state, jnp.int32(LEFT), params)
     assert obs[2, 4, 2] == 1  # beyond the right edge is outside the grid
 
 

@@ -278,9 +278,9 @@ def test_terminal_oracle_eof_propagates():
 
 def stepped_letters(env, params, state, actions):
     """The letters entered, stepping the env directly."""
-    letters = []
+    letters, step = [], jax.jit(env.step)
     for action in actions:
-        _, state, _, _, _, info = env.step(jax.random.key(1), state, action, params)
+        _, state, _, _, _, info = step(jax.random.key(1), state, action, params)
         if int(info["letter"]) >= 0:
             letters.append(chr(ord("a") + int(info["letter"])))
     return " ".join(letters) or "(none)"
@@ -317,7 +317,7 @@ def test_ascii_episode_on_a_hand_built_letter_layout():
 )
 def test_ascii_episode_matches_the_env(name, seed, actions):
     env, params = make(name)
-    state = env.reset_state(jax.random.key(seed), params)
+    state = jax.jit(env.reset_state)(jax.random.key(seed), params)
     picture = ascii_episode(env, params, state, actions)
     map_lines = env.render_ascii(state, params).split("\n")[:-1]
     lines = picture.split("\n")
@@ -332,7 +332,7 @@ def test_ascii_episode_matches_the_env(name, seed, actions):
 
 def test_ascii_episode_maze_keeps_walls_keys_and_letters():
     env, params = make("Maze-11x11")
-    state = env.reset_state(jax.random.key(0), params)
+    state = jax.jit(env.reset_state)(jax.random.key(0), params)
     # From (8, 4): up onto 'a' (7, 4), up, bump the wall at (5, 4), then round onto the key 'x'.
     actions = [UP, UP, UP, LEFT, LEFT, DOWN, DOWN, RIGHT]
     lines = ascii_episode(env, params, state, actions).split("\n")

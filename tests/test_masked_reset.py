@@ -14,7 +14,6 @@ def rollout(env, params, keys, steps, params_axes=None):
     """Random-policy rollout of ``len(keys)`` envs: (obs, done, final_obs) per step, last state."""
     n = keys.shape[0]
     v_step = jax.vmap(env.step, in_axes=(0, 0, 0, params_axes))
-    _, state = jax.vmap(env.reset, in_axes=(0, params_axes))(keys, params)
 
     def body(state, key):
         key_action, key_step = jax.random.split(key)
@@ -24,9 +23,11 @@ def rollout(env, params, keys, steps, params_axes=None):
         )
         return state, (obs, terminated | truncated, info["final_observation"])
 
-    return jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(9), steps)))(
-        state
-    )
+    def run(keys, params):
+        _, state = jax.vmap(env.reset, in_axes=(0, params_axes))(keys, params)
+        return jax.lax.scan(body, state, jax.random.split(jax.random.key(9), steps))
+
+    return jax.jit(run)(keys, params)
 
 
 @pytest.mark.parametrize("name", ["Letter-7x7", "Maze-11x11"])
@@ -81,7 +82,7 @@ def test_unbatched_step_is_a_cond_and_agrees():
     masked, selected = AutoResetWrapper(base), AutoResetWrapper(base, reset="select")
     step_masked = jax.jit(chex.assert_max_traces(n=1)(masked.step))
     step_selected = jax.jit(selected.step)
-    _, state = masked.reset(jax.random.key(0), params)
+    _, state = jax.jit(masked.reset)(jax.random.key(0), params)
     a = b = state
     for t in range(10):  # two resets
         key = jax.random.key(t)
@@ -95,12 +96,12 @@ def test_unbatched_step_is_a_cond_and_agrees():
 def test_unbatched_key_and_done_are_broadcast():
     base, params = make("Letter-7x7")
     reset_where = masked_reset(base.reset_state, blocks=(2,))
-    states = jax.vmap(base.reset_state, in_axes=(0, None))(
+    states = jax.jit(jax.vmap(base.reset_state, in_axes=(0, None)))(
         jax.random.split(jax.random.key(3), 5), params
     )
     key = jax.random.key(4)
-    out = jax.vmap(reset_where, in_axes=(None, None, None, 0))(True, key, params, states)
-    fresh = base.reset_state(key, params)
+    out = jax.jit(jax.vmap(reset_where, in_axes=(None, None, None, 0)))(True, key, params, states)
+    fresh = jax.jit(base.reset_state)(key, params)
     for lane in range(5):  # every lane done, all reset from the same key
         chex.assert_trees_all_equal(jax.tree.map(lambda x, i=lane: x[i], out), fresh)
 

@@ -47,19 +47,21 @@ def test_maze_action_mask_is_exactly_the_moves_that_move(name):
     agree, some_move = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.key(3), 32))
     assert bool(agree.all()) and bool(some_move.all())
     # Random walks do push into walls: the mask is not trivially all True.
-    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(4), 64), params)
-    assert not bool(env.action_mask(obs, params).all())
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    obs, _ = reset(jax.random.split(jax.random.key(4), 64), params)
+    assert not bool(jax.jit(env.action_mask)(obs, params).all())
 
 
 def test_action_mask_of_wall_free_and_wrapped_envs_is_all_true():
     env, params = tljax.envs.make("Letter-7x7")
-    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0), 5), params)
-    mask = env.action_mask(obs, params)
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    obs, _ = reset(jax.random.split(jax.random.key(0), 5), params)
+    mask = jax.jit(env.action_mask)(obs, params)
     assert mask.shape == (5, 4) and bool(mask.all())
     wrapped = tljax.envs.TaskWrapper(tljax.envs.MazeEnv())
     wrapped_params = wrapped.default_params()
-    obs, _ = wrapped.reset(jax.random.key(1), wrapped_params)
-    assert wrapped.action_mask(obs, wrapped_params).shape == (4,)
+    obs, _ = jax.jit(wrapped.reset)(jax.random.key(1), wrapped_params)
+    assert jax.jit(wrapped.action_mask)(obs, wrapped_params).shape == (4,)
 
 
 @pytest.fixture(scope="module")
@@ -73,13 +75,15 @@ def test_masked_policy_always_moves(trainer, epsilon):
     env, params = tljax.envs.make("Maze-11x11", max_steps=SMALL.max_episode_steps)
     n = 64
     keys = jax.random.split(jax.random.key(5), 3)
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(keys[0], n), params)
-    task = jax.vmap(trainer.sample_level_task, in_axes=(0, None))(
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    obs, state = reset(jax.random.split(keys[0], n), params)
+    task = jax.jit(jax.vmap(trainer.sample_level_task, in_axes=(0, None)))(
         jax.random.split(keys[1], n), jnp.int32(1)
     )
     net_params = jax.jit(trainer.init)(jax.random.key(6)).params
-    action = trainer.act(net_params, keys[2], obs, task, epsilon)
-    assert bool(jnp.take_along_axis(env.action_mask(obs, params), action[:, None], 1).all())
+    action = jax.jit(trainer.act)(net_params, keys[2], obs, task, epsilon)
+    allowed = jax.jit(env.action_mask)(obs, params)
+    assert bool(jnp.take_along_axis(allowed, action[:, None], 1).all())
     rollout = jax.jit(trainer.rollout)
     _, states = rollout(net_params, keys[2], obs, state, task, params, epsilon)
     positions = jnp.concatenate([state.position[None], states.position])  # [T + 1, n, 2]
@@ -87,7 +91,8 @@ def test_masked_policy_always_moves(trainer, epsilon):
 
     # The check can fail: a uniformly random walk does stand still against walls.
     walk = jax.random.randint(keys[2], (n,), 0, 4)
-    stepped = jax.vmap(env.step_state, in_axes=(None, 0, 0, None))(None, state, walk, params)[0]
+    step = jax.jit(jax.vmap(env.step_state, in_axes=(None, 0, 0, None)))
+    stepped = step(None, state, walk, params)[0]
     assert not bool((stepped.position != state.position).any(-1).all())
 
 
@@ -97,7 +102,7 @@ def test_masked_training_stores_only_allowed_actions(trainer):
     state, metrics = jax.jit(trainer.run, static_argnums=1)(state, 40)
     assert int(state.updates) > 0 and bool(jnp.isfinite(metrics.loss).all())
     items, size = state.replay.items, int(state.replay.size)
-    allowed = env.action_mask(items.obs[:size], params)
+    allowed = jax.jit(env.action_mask)(items.obs[:size], params)
     assert bool(jnp.take_along_axis(allowed, items.action[:size, None], 1).all())
     assert np.unique(np.asarray(items.action[:size])).size == 4
 
@@ -118,8 +123,8 @@ def test_masking_needs_an_env_with_action_mask():
 def test_toy_action_mask_is_exactly_the_moves_that_move():
     env, params = tljax.envs.make("Toy-3x3-2")
     keys = jax.random.split(jax.random.key(4), 64)
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-    mask = env.action_mask(obs, params)
-    moved = jax.vmap(lambda s: moved_by_each_action(env, params, s))(state)
+    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    mask = jax.jit(env.action_mask)(obs, params)
+    moved = jax.jit(jax.vmap(lambda s: moved_by_each_action(env, params, s)))(state)
     np.testing.assert_array_equal(np.asarray(mask), np.asarray(moved))
     assert not bool(mask.all())  # some starts are on an edge

@@ -47,11 +47,12 @@ def test_shield_ensemble_is_the_mean_of_its_members():
     members = [jax.tree.map(lambda x, i=i: x[i], params) for i in range(3)]
     q = jax.jit(ensemble.apply)(params, obs, SUFFIXES)
     chex.assert_shape(q, (2, 2, 4))
-    expected = sum(net.apply(m, obs, SUFFIXES) for m in members) / 3
+    member_apply = jax.jit(net.apply)
+    expected = sum(member_apply(m, obs, SUFFIXES) for m in members) / 3
     np.testing.assert_allclose(q, expected, rtol=1e-5, atol=1e-6)
     kernels = [m["params"]["head_out"]["kernel"] for m in members]
     assert not np.allclose(kernels[0], kernels[1])  # each member from its own key
-    assert not np.allclose(q, net.apply(members[0], obs, SUFFIXES), atol=1e-4)
+    assert not np.allclose(q, member_apply(members[0], obs, SUFFIXES), atol=1e-4)
 
 
 @pytest.mark.parametrize("module", [PathGNN(5, 8), PathGCN(5, 8), PathLSTM(5, 8)])
@@ -97,15 +98,14 @@ def test_unknown_encoder_raises():
 def test_patch_conv_equals_flax_conv(shape, strides):
     x = jax.random.normal(jax.random.key(0), (3, *shape))
     reference = nn.Conv(8, (3, 3), strides=strides, padding="SAME")
-    params = reference.init(jax.random.key(1), x)
-    expected = reference.apply(params, x)
-    got = PatchConv(8, (3, 3), strides=strides).apply(params, x)  # the same parameter tree
+    params = jax.jit(reference.init)(jax.random.key(1), x)
+    expected = jax.jit(reference.apply)(params, x)
+    patch = PatchConv(8, (3, 3), strides=strides)
+    got = jax.jit(patch.apply)(params, x)  # the same parameter tree
     assert got.shape == expected.shape
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
-    grads = [
-        jax.grad(lambda p, m=m: (m.apply(p, x) ** 2).sum())(params)
-        for m in (reference, PatchConv(8, (3, 3), strides=strides))
-    ]
+    grads = [jax.jit(jax.grad(lambda p, m=m: (m.apply(p, x) ** 2).sum()))(params)
+             for m in (reference, patch)]  # fmt: skip
     chex.assert_trees_all_close(grads[0], grads[1], rtol=1e-4, atol=1e-4)
 
 
@@ -117,9 +117,10 @@ def test_cnn_with_extra_planes_equals_cnn_of_the_concatenation(strides):
     planes = jax.random.normal(jax.random.key(1), (3, 2, 11, 11, 4))
     joint = jnp.concatenate([jnp.broadcast_to(obs[:, None], (3, 2, 11, 11, 5)), planes], -1)
     cnn = ObservationCNN(features=8, channels=(4, 6), strides=strides)
-    params = cnn.init(jax.random.key(2), joint.reshape(6, 11, 11, 9))
-    assert cnn.init(jax.random.key(2), obs, planes)["params"].keys() == params["params"].keys()
-    chex.assert_trees_all_equal_shapes(cnn.init(jax.random.key(2), obs, planes), params)
+    params = jax.jit(cnn.init)(jax.random.key(2), joint.reshape(6, 11, 11, 9))
+    fused = jax.eval_shape(cnn.init, jax.random.key(2), obs, planes)
+    assert fused["params"].keys() == params["params"].keys()
+    chex.assert_trees_all_equal_shapes(fused, params)
 
     def split(p, planes):
         return cnn.apply(p, obs, planes)
@@ -129,11 +130,11 @@ def test_cnn_with_extra_planes_equals_cnn_of_the_concatenation(strides):
                                   planes], -1)  # fmt: skip
         return cnn.apply(p, concat.reshape(-1, 11, 11, 9)).reshape(3, 2, -1)
 
-    got, expected = split(params, planes), reference(params, planes)
+    got, expected = jax.jit(split)(params, planes), jax.jit(reference)(params, planes)
     chex.assert_shape(got, (3, 2, 8))
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
-    grads = [jax.grad(lambda p, pl, f=f: (f(p, pl) ** 2).sum(), argnums=(0, 1))(params, planes)
-             for f in (split, reference)]  # fmt: skip
+    grads = [jax.jit(jax.grad(lambda p, pl, f=f: (f(p, pl) ** 2).sum(), argnums=(0, 1)))(
+             params, planes) for f in (split, reference)]  # fmt: skip
     chex.assert_trees_all_close(grads[0], grads[1], rtol=1e-4, atol=1e-4)
 
 
@@ -143,11 +144,12 @@ def test_task_planes_make_the_cnn_see_each_path():
     net = ShieldQNetwork(num_actions=4, num_letters=4, features=8, hidden=16, obs_features=16,
                          task_planes=2)  # fmt: skip
     obs = jax.random.bernoulli(jax.random.key(0), 0.2, (2, 7, 7, 6)).astype(jnp.uint8)
-    params = net.init(jax.random.key(1), obs, SUFFIXES)
-    grads = jax.grad(lambda p: net.apply(p, obs, SUFFIXES).sum())(params)
+    params = jax.jit(net.init)(jax.random.key(1), obs, SUFFIXES)
+    grads = jax.jit(jax.grad(lambda p: net.apply(p, obs, SUFFIXES).sum()))(params)
     assert float(jnp.abs(grads["params"]["plane_encoder"]["kernel"]["kernel"]).sum()) > 0
     other = SUFFIXES.at[:, 1].set(jnp.array([1, 2, -1, -1, -1], jnp.int8))
-    q, q_other = net.apply(params, obs, SUFFIXES), net.apply(params, obs, other)
+    apply = jax.jit(net.apply)
+    q, q_other = apply(params, obs, SUFFIXES), apply(params, obs, other)
     np.testing.assert_allclose(q[:, 0], q_other[:, 0], rtol=1e-6)
     assert not np.allclose(q[:, 1], q_other[:, 1])
 
@@ -156,9 +158,9 @@ def test_task_planes_make_the_cnn_see_each_path():
 def test_observation_cnn_strides(strides, cells):
     obs = jnp.zeros((2, 11, 11, 5), jnp.uint8)
     cnn = ObservationCNN(features=8, channels=(4, 6), strides=strides)
-    params = cnn.init(jax.random.key(0), obs)
+    params = jax.jit(cnn.init)(jax.random.key(0), obs)
     chex.assert_shape(params["params"]["Dense_0"]["kernel"], (cells * 6, 8))
-    chex.assert_shape(cnn.apply(params, obs), (2, 8))
+    chex.assert_shape(jax.jit(cnn.apply)(params, obs), (2, 8))
     with pytest.raises(ValueError, match="strides"):
         ObservationCNN(strides=(1, 2, 2)).init(jax.random.key(0), obs)
 
@@ -167,7 +169,7 @@ def test_path_gnn_of_one_letter_paths():
     """``max_depth`` 1: the chain graphs have no edges, and the GNN still encodes each letter."""
     suffixes = jnp.array([[[0], [-1]], [[2], [1]]], jnp.int8)
     net = PathGNN(4, 8, 2)
-    out = jax.jit(net.apply)(net.init(jax.random.key(0), suffixes), suffixes)
+    out = jax.jit(net.apply)(jax.jit(net.init)(jax.random.key(0), suffixes), suffixes)
     chex.assert_shape(out, (2, 2, 16))
     chex.assert_tree_all_finite(out)
     assert not np.allclose(out[0, 0], out[1, 0])  # different letters, different embeddings
