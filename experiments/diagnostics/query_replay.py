@@ -1,5 +1,5 @@
 """Replays the first episodes of ``--query all`` online runs under occam settling at several cost
-ratios, to see how many answers the first refit could do with.
+ratios, to see how many answers the first refit could do with; ``--ideal`` adds a bound.
 
 For each run under ``WORK/TAG/ENV/proposed/*/seed*`` (made by ``experiments/online.py``) it takes
 the first ``--episodes`` traces of its labels file, in the order they finished (these do not
@@ -9,8 +9,14 @@ is "asked" and gets the true label. It prints one JSON line per run and ratio (a
 settles, whether the cheapest consistent MTA after them is equivalent to the truth) and one
 summary line per ratio. The learner here is the ILP's cheapest MTA, not the TLNN.
 
+``--ideal`` replays the same traces under a rule no real query can follow, since it reads the
+answer first: ask exactly the traces that the cheapest MTA consistent with the answers so far
+labels wrongly, refitting after each answer. Its count bounds what any rule that only chooses
+which of the agent's episodes to ask could need on these streams.
+
 Usage: python experiments/diagnostics/query_replay.py --tags fresh-all fresh2-all query-all
-       [--episodes 16] [--ratios 2 1.5 1.25] [--work runs/online-experiment] [--alphabet abcdefgh]
+       [--episodes 16] [--ratios 2 1.5 1.25] [--ideal] [--work runs/online-experiment]
+       [--alphabet abcdefgh]
 """
 
 from __future__ import annotations
@@ -25,6 +31,20 @@ import numpy as np
 from tljax.feedback import VersionSpace
 from tljax.learn.features import prefix_table
 from tljax.logic import MTA, equivalent
+
+
+def cheapest(space: VersionSpace, alphabet: str, depth: int) -> MTA | None:
+    """The cheapest MTA consistent with ``space``'s answers (None: no path, or none consistent)."""
+    columns, cost = space.optimum()
+    if not (np.isfinite(cost) and len(columns)):
+        return None
+    paths = prefix_table(len(alphabet), depth).strings(alphabet, np.asarray(columns))
+    return MTA.from_paths(paths, alphabet, max_paths=len(paths))
+
+
+def summary(asked: int, wrong: int, learned: MTA | None, truth: MTA) -> dict:
+    return {"asked": asked, "wrong_settles": wrong, "learned": str(learned) if learned else None,
+            "equivalent": bool(learned is not None and equivalent(learned, truth)[0])}
 
 
 def replay(traces: list[str], truth: MTA, ratio: float, depth: int) -> dict:
@@ -42,13 +62,23 @@ def replay(traces: list[str], truth: MTA, ratio: float, depth: int) -> dict:
             asked += 1
         elif label != truth.satisfied_by(trace):
             wrong += 1
-    columns, cost = space.optimum()
-    learned = None
-    if np.isfinite(cost) and len(columns):
-        paths = prefix_table(len(alphabet), depth).strings(alphabet, np.asarray(columns))
-        learned = MTA.from_paths(paths, alphabet, max_paths=len(paths))
-    return {"asked": asked, "wrong_settles": wrong, "learned": str(learned) if learned else None,
-            "equivalent": bool(learned is not None and equivalent(learned, truth)[0])}
+    return summary(asked, wrong, cheapest(space, alphabet, depth), truth)
+
+
+def replay_ideal(traces: list[str], truth: MTA, depth: int) -> dict:
+    """The ``--ideal`` bound: asks only the traces the current cheapest MTA labels wrongly (no
+    MTA yet, or one with no path, labels every trace unsafe)."""
+    alphabet = truth.alphabet
+    space = VersionSpace(len(alphabet), depth)
+    learned, asked = None, 0
+    for trace in traces:
+        label = truth.satisfied_by(trace)
+        guess = learned.satisfied_by(trace) if learned is not None else False
+        if asked == 0 or guess != label:
+            space.add(np.array([alphabet.index(c) for c in trace], np.int64), label)
+            asked += 1
+            learned = cheapest(space, alphabet, depth)
+    return summary(asked, 0, learned, truth)
 
 
 def main(argv=None) -> int:
@@ -58,10 +88,12 @@ def main(argv=None) -> int:
     parser.add_argument("--work", default="runs/online-experiment")
     parser.add_argument("--episodes", type=int, default=16)
     parser.add_argument("--ratios", nargs="+", type=float, default=[2.0, 1.5, 1.25])
+    parser.add_argument("--ideal", action="store_true", help="add the ideal rule's bound")
     parser.add_argument("--depth", type=int, default=3, help="the learner's max depth")
     parser.add_argument("--alphabet", default="abcdefgh", help="the env's letters (Letter-7x7's)")
     args = parser.parse_args(argv)
-    totals = {r: {"runs": 0, "asked": 0, "wrong_settles": 0, "equivalent": 0} for r in args.ratios}
+    rules = [*args.ratios, *(["ideal"] if args.ideal else [])]
+    totals = {r: {"runs": 0, "asked": 0, "wrong_settles": 0, "equivalent": 0} for r in rules}
     for tag in args.tags:
         pattern = os.path.join(args.work, tag, args.env, "proposed", "*", "seed*")
         for run in sorted(glob.glob(pattern)):
@@ -70,8 +102,11 @@ def main(argv=None) -> int:
             truth = MTA.parse(result["constraint"], args.alphabet)
             with open(os.path.join(run, "labels.jsonl")) as f:
                 traces = [json.loads(line)["trace"] for line in f][: args.episodes]
-            for ratio in args.ratios:
-                row = replay(traces, truth, ratio, args.depth)
+            for ratio in rules:
+                if ratio == "ideal":
+                    row = replay_ideal(traces, truth, args.depth)
+                else:
+                    row = replay(traces, truth, ratio, args.depth)
                 print(json.dumps({"tag": tag, "constraint": result["constraint"],
                                   "seed": result["seed"], "ratio": ratio, **row}))  # fmt: skip
                 total = totals[ratio]
