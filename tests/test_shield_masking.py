@@ -19,6 +19,11 @@ SMALL = default_config("Maze-11x11").replace(
 )  # fmt: skip
 
 
+def reset_batch(env):
+    """``(keys [N], params) -> (obs, state)`` of N envs, jitted."""
+    return jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+
+
 def moved_by_each_action(env, params, state):
     """bool[4]: whether each action changes the agent's position from ``state``."""
     return jnp.stack(
@@ -47,15 +52,13 @@ def test_maze_action_mask_is_exactly_the_moves_that_move(name):
     agree, some_move = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.key(3), 32))
     assert bool(agree.all()) and bool(some_move.all())
     # Random walks do push into walls: the mask is not trivially all True.
-    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    obs, _ = reset(jax.random.split(jax.random.key(4), 64), params)
+    obs, _ = reset_batch(env)(jax.random.split(jax.random.key(4), 64), params)
     assert not bool(jax.jit(env.action_mask)(obs, params).all())
 
 
 def test_action_mask_of_wall_free_and_wrapped_envs_is_all_true():
     env, params = tljax.envs.make("Letter-7x7")
-    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    obs, _ = reset(jax.random.split(jax.random.key(0), 5), params)
+    obs, _ = reset_batch(env)(jax.random.split(jax.random.key(0), 5), params)
     mask = jax.jit(env.action_mask)(obs, params)
     assert mask.shape == (5, 4) and bool(mask.all())
     wrapped = tljax.envs.TaskWrapper(tljax.envs.MazeEnv())
@@ -75,8 +78,7 @@ def test_masked_policy_always_moves(trainer, epsilon):
     env, params = tljax.envs.make("Maze-11x11", max_steps=SMALL.max_episode_steps)
     n = 64
     keys = jax.random.split(jax.random.key(5), 3)
-    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    obs, state = reset(jax.random.split(keys[0], n), params)
+    obs, state = reset_batch(env)(jax.random.split(keys[0], n), params)
     task = jax.jit(jax.vmap(trainer.sample_level_task, in_axes=(0, None)))(
         jax.random.split(keys[1], n), jnp.int32(1)
     )
@@ -123,7 +125,7 @@ def test_masking_needs_an_env_with_action_mask():
 def test_toy_action_mask_is_exactly_the_moves_that_move():
     env, params = tljax.envs.make("Toy-3x3-2")
     keys = jax.random.split(jax.random.key(4), 64)
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    obs, state = reset_batch(env)(keys, params)
     mask = jax.jit(env.action_mask)(obs, params)
     moved = jax.jit(jax.vmap(lambda s: moved_by_each_action(env, params, s)))(state)
     np.testing.assert_array_equal(np.asarray(mask), np.asarray(moved))

@@ -209,16 +209,16 @@ class LetterEnv(Environment[LetterParams, LetterState]):
     def make_layout_pool(self, key: jax.Array, params: LetterParams, size: int) -> LetterParams:
         """``params`` with the initial states of ``size`` pre-sampled layouts, drawn by ``reset``.
 
-        Args:
-            key: a PRNG key.
-            params: parameters to extend.
-            size: number of layouts in the pool (a power of two keeps the draw exactly uniform).
-
         A pool pays off under ``vmap`` over many envs. For one env on the CPU it costs: XLA:CPU
         runs a loop body's kernels one after another, without its thread-pool scheduling, only
         while every buffer they touch holds at most 512 bytes; one Letter env stays under that
         (its observation is 490 bytes) until the pool holds more than 10 layouts, and then
         each step is about 4x slower (docs/results.md).
+
+        Args:
+            key: a PRNG key.
+            params: parameters to extend.
+            size: number of layouts in the pool (a power of two keeps the draw exactly uniform).
 
         Raises:
             ValueError: ``size`` < 1.
