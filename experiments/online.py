@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     parser.add_argument("--label-noise", type=float, default=0.0)
     parser.add_argument("--query", default="all", choices=QUERY_MODES)
     parser.add_argument("--audit", type=float, default=None,
-                        help="--query occam: share of its settled episodes asked anyway")
+                        help="--query occam / committee: share of settled episodes asked anyway")
     parser.add_argument("--refit-every", type=int, default=50)
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")

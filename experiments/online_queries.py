@@ -1,8 +1,8 @@
-"""Ask the person less: ``--query all`` against ``uncertain`` and ``occam`` on the same runs.
+"""Ask the person less: ``--query all`` against the selective modes on the same constraints.
 
 Reads the runs that ``experiments/online.py`` made under ``--work`` for its tags (by default
-``query-all``, ``query-uncertain`` and ``query-occam``, each with and without label noise, those
-present) and writes
+``query-all``, ``query-uncertain``, ``query-occam`` and ``query-committee``, each with and
+without label noise, those present) and writes
 under ``--results``:
 
 * ``queries.csv``: per run, the answers given, the answers when ``phi_hat`` first became
@@ -18,6 +18,8 @@ Make the runs first, e.g.::
         --tag query-uncertain
     python experiments/online.py --methods proposed --refit-every 10 --query occam \\
         --tag query-occam
+    python experiments/online.py --methods proposed --refit-every 10 --query committee \\
+        --tag query-committee
     python experiments/online_queries.py
 """
 
@@ -53,9 +55,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Letter-7x7")
     parser.add_argument("--work", default="runs/online-experiment")
+    modes = ("all", "uncertain", "occam", "committee")
     parser.add_argument("--tags", nargs="+",
                         default=[f"query-{mode}{noise}" for noise in ("", "-noisy")
-                                 for mode in ("all", "uncertain", "occam")])  # fmt: skip
+                                 for mode in modes])  # fmt: skip
     parser.add_argument("--results", default="experiments/results/online")
     args = parser.parse_args(argv)
     groups = {tag: load(args.work, tag, args.env) for tag in args.tags}
@@ -70,7 +73,7 @@ def main(argv=None) -> int:
         for runs in groups.values():
             writer.writerows(runs)
 
-    lines = ["# Asking less: --query all vs uncertain vs occam (proposed, simulated oracle)", "",
+    lines = ["# Asking less: --query all vs the selective modes (proposed, simulated oracle)", "",
              "| runs | count | answers (mean) | of them audits (contradicted) | answers to "
              "equivalence (mean over runs that got there) | equivalent at the end | violations "
              "(mean) |",

@@ -562,10 +562,14 @@ def online(tmp_path, *args: str) -> tuple[list[str], pathlib.Path]:
         (["--env", "Maze-11x11"], "trained on 'Letter-7x7'"),
         (["--env", "Maze-11x11", "--shield", MAZE_SHIELD, "--constraint", "af"],
          "mentions 'f'"),
-        (["--query", "uncertain", "--audit", "0.2"], "--audit applies to --query occam only"),
+        (["--query", "uncertain", "--audit", "0.2"],
+         "--audit applies to --query occam or committee only"),
+        (["--query", "occam", "--committee-size", "4"],
+         "--committee-size applies to --query committee only"),
+        (["--query", "committee", "--committee-noise", "0"], "'committee_noise' must be positive"),
     ],
     ids=["unknown-letter", "bad-syntax", "false", "bad-oracle", "other-env", "maze-reward",
-         "audit-without-occam"],
+         "audit-without-occam", "committee-size-without-committee", "committee-noise-zero"],
 )  # fmt: skip
 def test_cli_rejects_bad_input(tmp_path, capsys, args, message):
     shield = [] if "--shield" in args else ["--shield", LETTER_SHIELD]

@@ -266,6 +266,155 @@ def test_distrust_asks_what_occam_would_settle_but_not_what_the_exact_tests_sett
     writer.close()
 
 
+# --- --query committee: a vote of cheap consistent MTAs ---------------------------------------
+
+
+@pytest.mark.parametrize("quorum", [1, 2])
+def test_the_committee_settles_exactly_when_fewer_than_the_quorum_dissent(quorum):
+    """Against brute force over every MTA of paths up to 2 letters over "ab": each member is the
+    hypothesis of least cost under its own path costs, and a trace is asked exactly when at
+    least ``quorum`` members label it otherwise than the cheapest MTA."""
+    from tljax.learn.features import prefix_table
+
+    table = prefix_table(len(ALPHABET), 2)
+    paths = table.strings(ALPHABET, np.arange(table.num_prefixes))
+    hypotheses = [
+        (np.isin(np.arange(len(paths)), chosen), MTA.from_paths([paths[i] for i in chosen],
+                                                                ALPHABET, max_paths=len(paths)))
+        for r in range(1, len(paths) + 1)
+        for chosen in itertools.combinations(range(len(paths)), r)
+    ]  # fmt: skip
+    truth = MTA.parse("b | aa", ALPHABET)
+    space = VersionSpace(num_letters=2, depth=2, committee=6, noise=1.0, quorum=quorum, seed=5)
+    rng = np.random.default_rng(3)
+    answers: list[tuple[str, bool]] = []
+    outcomes = set()
+    for _ in range(40):
+        trace = "".join(rng.choice(list(ALPHABET), size=rng.integers(0, 5)))
+        expected = None
+        if any(y for _, y in answers):
+            consistent = [(used, h) for used, h in hypotheses
+                          if all(h.satisfied_by(t) == y for t, y in answers)]  # fmt: skip
+            columns, _ = space.optimum()
+            cheapest_label = bool(space.vector(indices(trace))[columns].any())
+            dissent = 0
+            for costs in space.member_costs:
+                _, best = min(consistent, key=lambda item: float(costs[item[0]].sum()))
+                dissent += best.satisfied_by(trace) != cheapest_label
+            expected = cheapest_label if dissent < quorum else None
+        assert space.committee_settled(indices(trace)) == expected, (trace, answers)
+        outcomes.add(expected)
+        if expected is None:
+            label = truth.satisfied_by(trace)
+            answers.append((trace, label))
+            space.add(indices(trace), label)
+    assert outcomes == {None, True, False}
+
+
+def test_the_members_are_those_of_the_brute_force_minimum():
+    from tljax.learn.features import prefix_table
+
+    table = prefix_table(len(ALPHABET), 2)
+    paths = table.strings(ALPHABET, np.arange(table.num_prefixes))
+    answers = [("ab", True), ("bb", False), ("aab", True)]
+    space = VersionSpace(num_letters=2, depth=2, committee=6, seed=1)
+    for trace, label in answers:
+        space.add(indices(trace), label)
+    for costs, member in zip(space.member_costs, space.members(), strict=True):
+        best = min(
+            (chosen for r in range(1, len(paths) + 1)
+             for chosen in itertools.combinations(range(len(paths)), r)
+             if all(MTA.from_paths([paths[i] for i in chosen], ALPHABET,
+                                   max_paths=len(paths)).satisfied_by(t) == y
+                    for t, y in answers)),
+            key=lambda chosen: float(costs[list(chosen)].sum()),
+        )  # fmt: skip
+        assert sorted(member.tolist()) == sorted(best)
+
+
+def test_the_committee_splits_where_a_member_prefers_another_path():
+    """Safe "ab", "acb"; unsafe "b", "c", "d": the cheapest MTA is "a" (1 letter); a member
+    that finds "a" dear picks "ab". So "ca" (safe for "a", not for "ab") is asked, "cab" is
+    settled safe and "dc" unsafe."""
+    from tljax.learn.features import prefix_table
+
+    space = VersionSpace(num_letters=4, depth=2, committee=2)
+    dear_a = space.lengths * np.where(np.arange(len(space.lengths)) == 0, 100.0, 1.0)
+    space.member_costs = np.stack([dear_a, dear_a])
+    for trace, label in [("ab", True), ("acb", True), ("b", False), ("c", False), ("d", False)]:
+        space.add(indices(trace, "abcd"), label)
+    strings = prefix_table(4, 2).strings
+    assert strings("abcd", np.asarray(space.optimum()[0])) == ["a"]
+    assert [strings("abcd", np.asarray(m)) for m in space.members()] == [["ab"], ["ab"]]
+    assert space.committee_settled(indices("ca", "abcd")) is None
+    assert space.committee_settled(indices("cab", "abcd")) is True
+    assert space.committee_settled(indices("dc", "abcd")) is False
+    assert VersionSpace(4, 2).committee_settled(indices("ab", "abcd")) is None  # no answers
+
+
+def test_the_members_costs_are_fixed_by_the_seed_and_spread_by_the_noise():
+    a, b = VersionSpace(8, 3, seed=3), VersionSpace(8, 3, seed=3)
+    np.testing.assert_array_equal(a.member_costs, b.member_costs)
+    assert not np.array_equal(a.member_costs, VersionSpace(8, 3, seed=4).member_costs)
+    spread = np.log(VersionSpace(8, 3, noise=0.5).member_costs / a.lengths).std()
+    assert abs(spread - 0.5) < 0.02
+    with pytest.raises(ValueError, match="noise must be positive"):
+        VersionSpace(8, 3, noise=0.0)
+    with pytest.raises(ValueError, match="quorum must be >= 1"):
+        VersionSpace(8, 3, committee=0)
+    with pytest.raises(ValueError, match="quorum 5 exceeds the committee's 4 members"):
+        VersionSpace(8, 3, committee=4, quorum=5)
+    with pytest.raises(ValueError, match="'committee_quorum' \\(9\\) must be at most"):
+        OnlineConfig(query="committee", committee_quorum=9)
+
+
+def test_a_committee_labeller_settles_by_the_vote_audits_and_rebuilds_it_on_resume(tmp_path):
+    from tljax.agents.online_labels import Labeller
+    from tljax.agents.online_loop import HostState
+    from tljax.feedback import Episode, LabelRecord, LabelsWriter, SimulatedOracle
+
+    config = OnlineConfig(query="committee", audit=0.0, learner_max_depth=2, seed=7,
+                          committee_size=4)  # fmt: skip
+    truth = MTA.parse("a | cd", OCCAM_ALPHABET)
+    records = [LabelRecord(e, t, y, "simulated") for e, (t, y) in enumerate(OCCAM_ANSWERS)]
+    writer = LabelsWriter(tmp_path / "labels.jsonl")
+    labeller = Labeller(config, SimulatedOracle(truth), records, len(records), OCCAM_ALPHABET,
+                        writer)  # fmt: skip
+    space = labeller.space
+    assert space.member_costs.shape[0] == 4
+    fresh = VersionSpace(4, 2, committee=4, seed=7)
+    for trace, label in OCCAM_ANSWERS:
+        fresh.add(indices(trace, OCCAM_ALPHABET), label)
+    assert [m.tolist() for m in space.members()] == [m.tolist() for m in fresh.members()]
+    host = HostState(episodes=len(records), answers=len(records))
+    rng = np.random.default_rng(0)
+    decisions = set()
+    for episode in range(len(records), len(records) + 30):
+        trace = "".join(rng.choice(list(OCCAM_ALPHABET), size=rng.integers(1, 5)))
+        exact = space.settled(indices(trace, OCCAM_ALPHABET))
+        vote = space.committee_settled(indices(trace, OCCAM_ALPHABET))
+        asked, text = labeller.label(Episode(episode, trace), host, may_ask=True)
+        expected = exact if exact is not None else vote
+        assert asked == (expected is None), trace
+        if not asked:
+            assert text == str(int(expected))
+        decisions.add((asked, exact is None))
+    assert (True, True) in decisions and (False, True) in decisions  # the vote asked and settled
+    writer.close()
+    audited = Labeller(config.replace(audit=1.0), SimulatedOracle(truth), records, len(records),
+                       OCCAM_ALPHABET, LabelsWriter(tmp_path / "audited.jsonl"))  # fmt: skip
+    audit_host = HostState(episodes=len(records), answers=len(records))
+    for episode, trace in enumerate(["ab", "ba", "bd", "cab", "db"], start=len(records)):
+        if audited.space.settled(indices(trace, OCCAM_ALPHABET)) is None and (
+            audited.space.committee_settled(indices(trace, OCCAM_ALPHABET)) is not None
+        ):
+            assert audited.label(Episode(episode, trace), audit_host, may_ask=True)[0]
+            break
+    else:
+        pytest.fail("no trace the vote settles")
+    assert audit_host.audited == 1
+
+
 def test_the_audit_draws_are_fixed_by_seed_and_episode_and_have_the_share():
     from tljax.agents.online_labels import audit_draw
 
@@ -300,3 +449,15 @@ def test_a_run_saved_before_audits_resumes_as_one_without_them():
     uncertain = {**before, "query": "uncertain"}
     assert online_config_diff(OnlineConfig(query="uncertain"), uncertain) == []  # no effect
     assert online_config_diff(OnlineConfig(query="uncertain", seed=1), uncertain) == ["seed"]
+
+
+def test_the_committee_fields_count_on_resume_only_under_query_committee():
+    from tljax.agents.online_loop import online_config_diff
+
+    committee = OnlineConfig(query="committee").to_dict()
+    assert online_config_diff(OnlineConfig(query="committee", committee_size=4), committee) == [
+        "committee_size"
+    ]
+    assert online_config_diff(OnlineConfig(query="committee", audit=0.0), committee) == ["audit"]
+    older = {k: v for k, v in OnlineConfig().to_dict().items() if not k.startswith("committee")}
+    assert online_config_diff(OnlineConfig(), older) == []  # saved before the fields existed

@@ -12,7 +12,13 @@ import json
 import os
 import sys
 
-from tljax.agents.online_config import LEARNERS, METHODS, QUERY_MODES, OnlineConfig
+from tljax.agents.online_config import (
+    BIASED_MODES,
+    LEARNERS,
+    METHODS,
+    QUERY_MODES,
+    OnlineConfig,
+)
 
 
 def _count(minimum: int):
@@ -68,18 +74,26 @@ def register(subparsers) -> None:
     p.add_argument("--label-noise", type=float, default=0.0,
                    help="the simulated oracle's flip rate (declared to the learner too)")
     p.add_argument("--refit-every", type=_count(1), default=50,
-                   help="episodes answered (or settled, --query uncertain / occam) per refit")
+                   help="episodes answered (or settled, by a selective --query) per refit")
     p.add_argument("--max-labels-per-refit", type=_count(1), default=None,
                    help="questions asked per refit window (default: every episode)")
     p.add_argument("--query", choices=QUERY_MODES, default="all",
                    help="all: ask about every episode; uncertain: only about episodes whose "
-                        "label the answers so far do not settle; occam (experimental, see "
-                        "docs/online.md): also not about those the cheapest consistent MTA "
-                        "labels by a wide margin, auditing a share of them (--audit)")
+                        "label the answers so far do not settle; occam and committee "
+                        "(experimental, see docs/online.md): also not about those the cheapest "
+                        "consistent MTA labels by a wide margin (occam) or a committee of cheap "
+                        "consistent MTAs agrees on (committee), auditing a share of them")
     p.add_argument("--audit", type=_share, default=None,
-                   help="--query occam: the share of the episodes it settles asked anyway; a "
-                        "contradicting answer turns it off for --refit-every open episodes "
-                        "(default 0.1; 0: never audit)")
+                   help="--query occam / committee: the share of the episodes it settles asked "
+                        "anyway; a contradicting answer turns it off for --refit-every open "
+                        "episodes (default 0.1; 0: never audit)")
+    p.add_argument("--committee-size", type=_count(1), default=None,
+                   help="--query committee: members besides the cheapest MTA (default 8)")
+    p.add_argument("--committee-noise", type=float, default=None,
+                   help="--query committee: spread of the members' log path costs (default 1)")
+    p.add_argument("--committee-quorum", type=_count(1), default=None,
+                   help="--query committee: dissenting members that make an episode asked "
+                        "(default 2)")
     p.add_argument("--label-budget", type=_count(1), default=None,
                    help="most answers in the whole run (default: no limit)")
     p.add_argument("--learner", choices=LEARNERS, default="tlnn")
@@ -105,8 +119,18 @@ def run(args: argparse.Namespace) -> int:
     )
     constraint = args.constraint or "ab | cd"
     out = args.out or os.path.join("runs", f"online-{args.method}")
-    if args.audit is not None and args.query != "occam":
-        print(f"online: --audit applies to --query occam only, not {args.query}", file=sys.stderr)
+    if args.audit is not None and args.query not in BIASED_MODES:
+        print(f"online: --audit applies to --query occam or committee only, not {args.query}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    committee = {name: value for name, value in (("committee_size", args.committee_size),
+                                                 ("committee_noise", args.committee_noise),
+                                                 ("committee_quorum", args.committee_quorum))
+                 if value is not None}  # fmt: skip
+    if committee and args.query != "committee":
+        flags = ", ".join("--" + name.replace("_", "-") for name in committee)
+        print(f"online: {flags} applies to --query committee only, not {args.query}",
+              file=sys.stderr)  # fmt: skip
         return 2
     try:
         shield_config = checkpoint.read_meta(checkpoint.checkpoints_in(shield))["config"]
@@ -119,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             learner_max_depth=args.learner_max_depth, label_noise=args.label_noise,
             max_labels_per_refit=args.max_labels_per_refit, query=args.query,
             label_budget=args.label_budget,
-            **({} if args.audit is None else {"audit": args.audit}),
+            **({} if args.audit is None else {"audit": args.audit}), **committee,
             chunk_iterations=args.chunk_iterations,
         )  # fmt: skip
         results = run_online(

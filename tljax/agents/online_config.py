@@ -9,7 +9,8 @@ from tljax.agents.config import check_field_types, checked_strides, from_fields
 
 METHODS = ("proposed", "reward-shaping", "naive-shield", "known")
 LEARNERS = ("tlnn", "ilp")
-QUERY_MODES = ("all", "uncertain", "occam")  # see tljax.feedback.query
+QUERY_MODES = ("all", "uncertain", "occam", "committee")  # see tljax.feedback.query
+BIASED_MODES = ("occam", "committee")  # settle by the learner's bias, so they audit
 
 # Fields that only steer the host loop or the labelling: a resumed run may change them freely.
 ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
@@ -64,7 +65,7 @@ class OnlineConfig:
     chunk_iterations: int = 64
     # Outer loop.
     episodes: int = 3000
-    refit_every: int = 50  # episodes answered (or settled: --query uncertain, occam) per refit
+    refit_every: int = 50  # episodes answered (or settled, by a selective --query) per refit
     learner: str = "tlnn"
     # The longest path the learner may use; a refit costs ~ |letters|^depth (3000 Letter traces:
     # 0.17 s at depth 3, 9.3 s at depth 5, benchmarks/online.py).
@@ -73,12 +74,18 @@ class OnlineConfig:
     max_labels_per_refit: int | None = None  # questions asked per refit window; None: all
     # "all": ask about every episode; "uncertain": only about those whose label the answers so
     # far do not settle (tljax.feedback.query; margin 2 when label_noise > 0); "occam": also
-    # not about those the cheapest consistent MTA labels by a cost ratio of 2.
+    # not about those the cheapest consistent MTA labels by a cost ratio of 2; "committee": also
+    # not about those on which a committee of cheap consistent MTAs agrees.
     query: str = "all"
-    # --query occam only: the share of the episodes it settles (and the exact tests leave open)
-    # asked anyway; an answer that contradicts the settled label turns occam settling off for the
-    # next refit_every open episodes (tljax.agents.online_labels.Labeller).
+    # --query occam and committee: the share of the episodes they settle (and the exact tests
+    # leave open) asked anyway; an answer that contradicts the settled label turns that settling
+    # off for the next refit_every open episodes (tljax.agents.online_labels.Labeller).
     audit: float = 0.1
+    # --query committee: its members besides the cheapest MTA, the spread of their log path
+    # costs, and how many of them must dissent for an episode to be asked (tljax.feedback.query).
+    committee_size: int = 8
+    committee_noise: float = 1.0
+    committee_quorum: int = 2
     label_budget: int | None = None  # most answers in the whole run; None: no limit
     checkpoint_every: int = 20  # chunks
 
@@ -95,7 +102,7 @@ class OnlineConfig:
             "num_envs", "max_episode_steps", "max_paths", "buffer_capacity", "batch_size",
             "updates_per_iteration", "epsilon_decay_iterations", "obs_features", "hidden",
             "chunk_iterations", "episodes", "refit_every", "learner_max_depth",
-            "checkpoint_every",
+            "checkpoint_every", "committee_size", "committee_quorum",
         )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
@@ -115,7 +122,7 @@ class OnlineConfig:
             raise ValueError(
                 f"config field 'query' must be one of {QUERY_MODES}, got {self.query!r}"
             )
-        for name in ("learning_rate", "max_grad_norm", "shaping_scale"):
+        for name in ("learning_rate", "max_grad_norm", "shaping_scale", "committee_noise"):
             if not getattr(self, name) > 0:
                 value = getattr(self, name)
                 raise ValueError(f"config field {name!r} must be positive, got {value}")
@@ -128,6 +135,11 @@ class OnlineConfig:
         if not 0.0 <= self.label_noise < 0.5:
             raise ValueError(
                 f"config field 'label_noise' must be in [0, 0.5), got {self.label_noise}"
+            )
+        if self.committee_quorum > self.committee_size:
+            raise ValueError(
+                f"config field 'committee_quorum' ({self.committee_quorum}) must be at most "
+                f"'committee_size' ({self.committee_size})"
             )
         if self.buffer_capacity < self.num_envs:
             raise ValueError("config field 'buffer_capacity' must be >= num_envs")

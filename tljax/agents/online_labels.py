@@ -3,13 +3,14 @@
 :func:`parse_oracle` and :func:`make_oracle` turn ``--oracle`` into an oracle;
 :class:`Labeller` holds the answers so far (the learner's data) and asks, settles (``--query
 uncertain``: the :class:`~tljax.feedback.VersionSpace` of the answers already implies the label;
-``--query occam``: also the cheapest consistent MTA does, by a cost ratio) or skips each
-episode, appending every record to the labels file.
+``--query occam``: also the cheapest consistent MTA does, by a cost ratio; ``--query
+committee``: also every member of a committee of cheap consistent MTAs agrees with it) or skips
+each episode, appending every record to the labels file.
 
-Occam settling trusts the learner's bias and can be wrong while the answers are few; with
-nothing to show it, a wrong ``phi_hat`` would stay for good. So a share ``audit`` of the
-episodes it settles is asked anyway (drawn from the seed and the episode, so a resumed run
-audits the same ones), and an audited answer that contradicts the settled label turns occam
+Occam and committee settling trust the learner's bias and can be wrong while the answers are
+few; with nothing to show it, a wrong ``phi_hat`` would stay for good. So a share ``audit`` of
+the episodes they settle is asked anyway (drawn from the seed and the episode, so a resumed run
+audits the same ones), and an audited answer that contradicts the settled label turns that
 settling off for the next ``refit_every`` open episodes: they are asked, and the refit they
 make due sees them.
 """
@@ -21,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from tljax.agents.online_config import OnlineConfig
+from tljax.agents.online_config import BIASED_MODES, OnlineConfig
 from tljax.feedback import (
     SETTLED,
     Episode,
@@ -74,8 +75,8 @@ class Labeller:
     """Decides, episode by episode, who labels it: the oracle, the query rule, or nobody.
 
     Holds the answers so far (the learner's data, in episode order), the episodes answered
-    before a crash that are reused instead of asked again, and with ``query="uncertain"`` or
-    ``"occam"`` the :class:`~tljax.feedback.VersionSpace` of the answers.
+    before a crash that are reused instead of asked again, and with a selective ``query`` the
+    :class:`~tljax.feedback.VersionSpace` of the answers.
 
     Args:
         config: the run's config (query, audit, budget, cap).
@@ -98,8 +99,11 @@ class Labeller:
         self.space = None
         if config.query != "all":
             noisy = config.label_noise > 0
-            self.space = VersionSpace(len(alphabet), config.learner_max_depth,
-                                      margin=2 if noisy else 1)  # fmt: skip
+            self.space = VersionSpace(
+                len(alphabet), config.learner_max_depth, margin=2 if noisy else 1,
+                committee=config.committee_size, noise=config.committee_noise,
+                quorum=config.committee_quorum, seed=config.seed,
+            )  # fmt: skip
             for trace, label in zip(self.traces, self.labels, strict=True):
                 self.space.add(self._indices(trace), label)
 
@@ -124,15 +128,17 @@ class Labeller:
             return False, ""
         if config.label_budget is not None and host.answers >= config.label_budget:
             return False, ""
-        audit = None  # the label occam would have given an audited episode
+        audit = None  # the label occam or the committee would have given an audited episode
         if self.space is not None:
             letters = self._indices(episode.trace)
             settled = self.space.settled(letters)
-            if settled is None and config.query == "occam":
+            if settled is None and config.query in BIASED_MODES:
                 if host.distrust > 0:
                     host.distrust -= 1
                 else:
-                    settled = self.space.occam_settled(letters)
+                    biased = {"occam": self.space.occam_settled,
+                              "committee": self.space.committee_settled}[config.query]
+                    settled = biased(letters)
                     if settled is not None and audit_draw(config.seed, episode.episode) < (
                         config.audit
                     ):

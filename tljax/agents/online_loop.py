@@ -29,7 +29,7 @@ import numpy as np
 
 from tljax.agents import checkpoint
 from tljax.agents.online import make_online, online_env
-from tljax.agents.online_config import ONLINE_HOST_FIELDS, OnlineConfig
+from tljax.agents.online_config import BIASED_MODES, ONLINE_HOST_FIELDS, OnlineConfig
 from tljax.agents.online_labels import PERSON_ORACLES, Labeller, make_oracle, parse_oracle
 from tljax.agents.online_refit import parse_constraint, refit
 from tljax.agents.policy import load_shield
@@ -63,9 +63,10 @@ class HostState:
         answers: labels given (skips not counted).
         asked: questions asked (skips counted).
         settled: episodes not asked because the answers before them settled their label.
-        audited: episodes ``--query occam`` would have settled, asked anyway (``audit``).
-        contradicted: audited episodes whose answer was not the label occam would have given.
-        distrust: open episodes still to be asked, occam settling off, after a contradiction.
+        audited: episodes ``--query occam`` or ``committee`` would have settled, asked anyway
+            (``audit``).
+        contradicted: audited episodes whose answer was not the label it would have given.
+        distrust: open episodes still to be asked, that settling off, after a contradiction.
         refits: refits done.
         answers_at_refit: ``answers`` at the last refit.
         settled_at_refit: ``settled`` at the last refit.
@@ -106,12 +107,17 @@ class HostState:
 def online_config_diff(config: OnlineConfig, saved: dict[str, Any]) -> list[str]:
     """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's.
 
-    ``audit`` counts only under ``--query occam``, and a run saved before the field existed
-    made no audits (0). Any other field missing from the saved config differs.
+    ``audit`` counts only under ``--query occam`` or ``committee``, and a run saved before the
+    field existed made no audits (0); the committee's fields count only under ``--query
+    committee``. Any other field missing from the saved config differs.
     """
     saved = {"audit": 0.0, **saved}
     ours = config.to_dict()
-    skip = set(ONLINE_HOST_FIELDS) | ({"audit"} if config.query != "occam" else set())
+    skip = set(ONLINE_HOST_FIELDS)
+    if config.query not in BIASED_MODES:
+        skip.add("audit")
+    if config.query != "committee":
+        skip |= {"committee_size", "committee_noise", "committee_quorum"}
     return sorted(k for k in ours if k not in skip and saved.get(k) != ours[k])
 
 
@@ -440,7 +446,8 @@ def run_online(
         "discounted_return_last_1000": round(float(np.mean(history_discounted[last])), 4),
         "labels": host.answers, "asked": host.asked, "settled": host.settled,
         "audited": host.audited, "contradicted": host.contradicted, "query": config.query,
-        "audit": config.audit if config.query == "occam" else None,
+        "audit": config.audit if config.query in BIASED_MODES else None,
+        "committee_size": config.committee_size if config.query == "committee" else None,
         "label_budget": config.label_budget,
         "refits": host.refits, "learned": host.learned or "false",
         "learned_equivalent": bool(learned_mta is not None and equivalent(learned_mta, truth)[0]),

@@ -36,6 +36,21 @@ optimum) and one per open trace (the opposite label), both the hard set cover: w
 exact tests this can settle a trace wrongly while the answers are few; such a trace is never
 asked and never trained on.
 
+``--query committee`` settles by a vote instead of a cost ratio: ``committee`` members, each
+the cheapest consistent MTA under its own path costs, ``|s| * exp(noise * z_s)`` with ``z_s``
+standard normal, drawn once per run from its seed (perturb-and-MAP: a sample of hypotheses that
+favours short ones without ruling out the longer ones the ratio test would), together with the
+cheapest MTA under the true lengths. A trace the exact tests leave open is asked when at least
+``quorum`` members (2 of 8 by default) label it otherwise than the cheapest MTA, and settled
+with the cheapest MTA's label otherwise. One dissenter of 8 is a weak signal: in the runs this
+default was chosen on (the second fresh set of ``experiments/results/online``, before
+equivalence), the cheapest MTA was wrong on 9% of the open traces with one dissenter and on 25%
+of those with two or more. The
+members change only with the answers (one ILP per member per answer, cached), so the vote on a
+trace costs ``committee`` lookups in its subsequence vector, and a resumed run, which replays
+the answers, votes as before. Like occam it can settle a trace wrongly while the answers are
+few; the audit of :class:`tljax.agents.online_labels.Labeller` applies to both.
+
 Cost: one subsequence vector per trace, ``sum_l |letters|^l`` booleans (584 for 8 letters at
 depth 3), built in ``O(len(t) * |letters|^depth)`` numpy operations, and one pass over the safe
 traces' vectors per question.
@@ -48,7 +63,8 @@ import numpy as np
 from tljax.learn.features import prefix_table
 from tljax.learn.ilp import solve_occam_ilp
 
-QUERY_MODES = ("all", "uncertain", "occam")
+QUERY_MODES = ("all", "uncertain", "occam", "committee")
+COMMITTEE_STREAM = 0xC0117  # keeps the committee's cost draws apart from other streams
 
 
 def subsequence_vector(letters: np.ndarray, num_letters: int, depth: int) -> np.ndarray:
@@ -82,27 +98,41 @@ class VersionSpace:
         margin: answers needed to forbid a path or settle a trace safe: 1 for clean labels.
         cost_ratio: for :meth:`occam_settled`, how many times the current cost the opposite
             label must exceed.
+        committee: for :meth:`committee_settled`, the members besides the cheapest MTA.
+        noise: for :meth:`committee_settled`, the spread of the members' log path costs.
+        quorum: for :meth:`committee_settled`, the dissenting members that make a trace asked.
+        seed: for :meth:`committee_settled`, draws the members' path costs.
 
     Raises:
-        ValueError: ``depth`` or ``margin`` below 1, ``cost_ratio`` below 1, or a class
-            too big to enumerate.
+        ValueError: ``depth``, ``margin``, ``committee`` or ``quorum`` below 1, ``quorum`` above
+            ``committee``, ``cost_ratio`` below 1, ``noise`` not positive, or a class too big to
+            enumerate.
     """
 
-    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_ratio: float = 2.0):
-        if depth < 1 or margin < 1:
-            raise ValueError(f"depth and margin must be >= 1, got {depth}, {margin}")
+    def __init__(self, num_letters: int, depth: int, margin: int = 1, cost_ratio: float = 2.0,
+                 committee: int = 8, noise: float = 1.0, quorum: int = 2, seed: int = 0):
+        if min(depth, margin, committee, quorum) < 1:
+            raise ValueError(f"depth, margin, committee and quorum must be >= 1, got {depth}, "
+                             f"{margin}, {committee}, {quorum}")  # fmt: skip
+        if quorum > committee:
+            raise ValueError(f"quorum {quorum} exceeds the committee's {committee} members")
         if cost_ratio < 1:
             raise ValueError(f"cost_ratio must be >= 1, got {cost_ratio}")
+        if not noise > 0:
+            raise ValueError(f"noise must be positive, got {noise}")
         table = prefix_table(num_letters, depth)
         size = table.num_prefixes
         if size > 200_000:
             raise ValueError(f"{size} paths of up to {depth} letters are too many to track")
         self.num_letters, self.depth, self.margin = num_letters, depth, margin
-        self.cost_ratio = cost_ratio
+        self.cost_ratio, self.quorum = cost_ratio, quorum
         self.lengths = table.lengths
+        draws = np.random.default_rng((seed, COMMITTEE_STREAM)).standard_normal((committee, size))
+        self.member_costs = self.lengths * np.exp(noise * draws)  # [K, P]
         self.unsafe_count = np.zeros(size, np.int64)  # unsafe traces holding each path
         self.safe = np.zeros((0, size), bool)  # [S, P] subsequence vectors of the safe traces
         self._optimum: tuple[np.ndarray, float] | None = None  # (columns, cost), per answers
+        self._members: list[np.ndarray] | None = None  # each member's columns, per answers
 
     def vector(self, letters: np.ndarray) -> np.ndarray:
         """The subsequence vector of a trace (``int[T]`` letter indices)."""
@@ -115,7 +145,7 @@ class VersionSpace:
             self.safe = np.concatenate([self.safe, vector[None]])
         else:
             self.unsafe_count += vector
-        self._optimum = None
+        self._optimum = self._members = None
 
     def settled(self, letters: np.ndarray) -> bool | None:
         """The label every hypothesis within the margin gives the trace, or None (ask)."""
@@ -129,11 +159,11 @@ class VersionSpace:
         within = own.any(axis=1) & ~(own & ~vector).any(axis=1)
         return True if int(within.sum()) >= self.margin else None
 
-    def _cost(self, extra: np.ndarray | None = None, extra_safe: bool = False) -> tuple[
-        np.ndarray, float
-    ]:
-        """The cheapest MTA's columns and cost on the answers (plus one extra trace); cost inf
-        when no MTA of the class is consistent."""
+    def _cost(self, extra: np.ndarray | None = None, extra_safe: bool = False,
+              costs: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """The cheapest MTA's columns and cost on the answers (plus one extra trace), under
+        ``costs`` per path (default: the path lengths); cost inf when no MTA of the class is
+        consistent."""
         safe, unsafe_count = self.safe, self.unsafe_count
         if extra is not None and extra_safe:
             safe = np.concatenate([safe, extra[None]])
@@ -142,7 +172,8 @@ class VersionSpace:
         forbidden = (unsafe_count >= self.margin)[None]  # one row standing for the unsafe ones
         values = np.concatenate([safe, forbidden])
         labels = np.arange(len(values)) < len(safe)
-        solution = solve_occam_ilp(values, labels, self.lengths, soft=False)
+        costs = self.lengths if costs is None else costs
+        solution = solve_occam_ilp(values, labels, costs, soft=False)
         return solution.columns, solution.objective
 
     def optimum(self) -> tuple[np.ndarray, float]:
@@ -167,3 +198,24 @@ class VersionSpace:
         label = bool(vector[columns].any())
         _, opposite = self._cost(vector, extra_safe=not label)
         return label if opposite > self.cost_ratio * cost + 1e-9 else None
+
+    def members(self) -> list[np.ndarray]:
+        """The committee: each member's columns, the cheapest consistent MTA under its path
+        costs ``member_costs[k]``; empty while :meth:`optimum` is inf (no safe answer yet, or
+        nothing consistent: then no costs help). Cached until the next answer."""
+        if self._members is None:
+            feasible = np.isfinite(self.optimum()[1])
+            self._members = [self._cost(costs=c)[0] for c in self.member_costs] if feasible else []
+        return self._members
+
+    def committee_settled(self, letters: np.ndarray) -> bool | None:
+        """The cheapest consistent MTA's label for the trace, unless at least ``quorum``
+        committee members give the other label: then None (ask). None before any safe answer or
+        when nothing is consistent."""
+        columns, cost = self.optimum()
+        if not np.isfinite(cost):
+            return None
+        vector = self.vector(letters)
+        label = bool(vector[columns].any())
+        dissent = sum(bool(vector[member].any()) != label for member in self.members())
+        return None if dissent >= self.quorum else label
