@@ -65,6 +65,8 @@ def run_all(args) -> list[dict]:
                         max_episode_steps=HORIZON[args.env], label_noise=args.label_noise,
                         query=args.query, refit_every=args.refit_every,
                         **({} if args.audit is None else {"audit": args.audit}),
+                        **({} if args.committee_quorum is None
+                           else {"committee_quorum": args.committee_quorum}),
                     )  # fmt: skip
                     result = run_online(
                         config, SHIELDS[args.env], constraint, out, progress=False,
@@ -198,6 +200,8 @@ def main(argv=None) -> int:
     parser.add_argument("--query", default="all", choices=QUERY_MODES)
     parser.add_argument("--audit", type=float, default=None,
                         help="--query occam / committee: share of settled episodes asked anyway")
+    parser.add_argument("--committee-quorum", type=int, default=None,
+                        help="--query committee: dissenting members that make an episode asked")
     parser.add_argument("--refit-every", type=int, default=50)
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")

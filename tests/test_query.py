@@ -415,6 +415,39 @@ def test_a_committee_labeller_settles_by_the_vote_audits_and_rebuilds_it_on_resu
     assert audit_host.audited == 1
 
 
+def test_under_committee_a_dissenting_phi_hat_alone_makes_an_episode_asked(tmp_path):
+    """The learner trains on answers only, so an episode the vote would settle against the
+    ``phi_hat`` the agent follows is asked; one where ``phi_hat`` agrees is settled."""
+    from tljax.agents.online_labels import Labeller
+    from tljax.agents.online_loop import HostState
+    from tljax.feedback import Episode, LabelRecord, LabelsWriter, SimulatedOracle
+
+    config = OnlineConfig(query="committee", audit=0.0, learner_max_depth=2, seed=7)
+    truth = MTA.parse("a | cd", OCCAM_ALPHABET)
+    records = [LabelRecord(e, t, y, "simulated") for e, (t, y) in enumerate(OCCAM_ANSWERS)]
+    writer = LabelsWriter(tmp_path / "labels.jsonl")
+    labeller = Labeller(config, SimulatedOracle(truth), records, len(records), OCCAM_ALPHABET,
+                        writer)  # fmt: skip
+    host = HostState(episodes=len(records), answers=len(records))
+    space = labeller.space
+    strings = ["".join(p) for n in (1, 2, 3) for p in itertools.product(OCCAM_ALPHABET, repeat=n)]
+    trace = next(t for t in strings if space.settled(indices(t, OCCAM_ALPHABET)) is None
+                 and space.committee_settled(indices(t, OCCAM_ALPHABET)) is not None)  # fmt: skip
+    vote = space.committee_settled(indices(trace, OCCAM_ALPHABET))
+
+    def phi_hat(label: bool) -> MTA:  # a one-path hypothesis giving ``trace`` this label
+        return next(MTA.parse(p, OCCAM_ALPHABET) for p in strings
+                    if MTA.parse(p, OCCAM_ALPHABET).satisfied_by(trace) == label)  # fmt: skip
+
+    n = len(records)
+    assert labeller.label(Episode(n, trace), host, True, phi_hat(vote)) == (False, str(int(vote)))
+    assert labeller.label(Episode(n + 1, trace), host, True, None) == (False, str(int(vote)))
+    assert labeller.label(Episode(n + 2, trace), host, True, phi_hat(not vote)) == (
+        True, str(int(truth.satisfied_by(trace))))  # fmt: skip
+    assert (host.settled, host.answers) == (2, n + 1)
+    writer.close()
+
+
 def test_the_audit_draws_are_fixed_by_seed_and_episode_and_have_the_share():
     from tljax.agents.online_labels import audit_draw
 

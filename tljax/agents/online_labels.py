@@ -4,8 +4,8 @@
 :class:`Labeller` holds the answers so far (the learner's data) and asks, settles (``--query
 uncertain``: the :class:`~tljax.feedback.VersionSpace` of the answers already implies the label;
 ``--query occam``: also the cheapest consistent MTA does, by a cost ratio; ``--query
-committee``: also every member of a committee of cheap consistent MTAs agrees with it) or skips
-each episode, appending every record to the labels file.
+committee``: also fewer than a quorum of a committee of cheap consistent MTAs dissent from it,
+and ``phi_hat`` does not) or skips each episode, appending every record to the labels file.
 
 Occam and committee settling trust the learner's bias and can be wrong while the answers are
 few; with nothing to show it, a wrong ``phi_hat`` would stay for good. So a share ``audit`` of
@@ -120,9 +120,14 @@ class Labeller:
         self.writer.append(record)
         return record
 
-    def label(self, episode: Episode, host: HostState, may_ask: bool) -> tuple[bool, str]:
+    def label(self, episode: Episode, host: HostState, may_ask: bool,
+              phi_hat: MTA | None = None) -> tuple[bool, str]:
         """Labels one finished episode; returns ``(asked, label text)`` for the log, where the
-        text is ``"1"`` / ``"0"`` for an answer or a settled label, ``""`` for none or a skip."""
+        text is ``"1"`` / ``"0"`` for an answer or a settled label, ``""`` for none or a skip.
+
+        ``phi_hat`` is the hypothesis the agent follows: under ``--query committee`` it is a
+        member too, and its dissent alone makes the episode asked, since the learner trains on
+        answers only and nothing else would correct it."""
         config = self.config
         if not may_ask:
             return False, ""
@@ -139,6 +144,10 @@ class Labeller:
                     biased = {"occam": self.space.occam_settled,
                               "committee": self.space.committee_settled}[config.query]
                     settled = biased(letters)
+                    if (settled is not None and config.query == "committee"
+                            and phi_hat is not None and phi_hat.paths
+                            and phi_hat.satisfied_by(episode.trace) != settled):  # fmt: skip
+                        settled = None
                     if settled is not None and audit_draw(config.seed, episode.episode) < (
                         config.audit
                     ):

@@ -343,7 +343,7 @@ def run_online(
                                           episode_actions),
         )  # fmt: skip
         may_ask = uses_labels and (cap is None or host.asked_in_window < cap)
-        asked, label = labeller.label(episode, host, may_ask)
+        asked, label = labeller.label(episode, host, may_ask, learned_mta)
         violated = bool(ends.violated[k, i])
         history_violation.append(violated)
         history_return.append(float(ends.ep_return[k, i]))

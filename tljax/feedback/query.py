@@ -45,11 +45,11 @@ cheapest MTA under the true lengths. A trace the exact tests leave open is asked
 with the cheapest MTA's label otherwise. One dissenter of 8 is a weak signal: in the runs this
 default was chosen on (the second fresh set of ``experiments/results/online``, before
 equivalence), the cheapest MTA was wrong on 9% of the open traces with one dissenter and on 25%
-of those with two or more. The
-members change only with the answers (one ILP per member per answer, cached), so the vote on a
-trace costs ``committee`` lookups in its subsequence vector, and a resumed run, which replays
-the answers, votes as before. Like occam it can settle a trace wrongly while the answers are
-few; the audit of :class:`tljax.agents.online_labels.Labeller` applies to both.
+of those with two or more (the asked ones). The members change only with the answers (one
+ILP per member per answer, cached), so the vote on a trace costs ``committee`` lookups in its
+subsequence vector, and a resumed run, which replays the answers, votes as before. Like occam
+it can settle a trace wrongly while the answers are few; the audit of
+:class:`tljax.agents.online_labels.Labeller` applies to both, and there ``phi_hat`` votes too.
 
 Cost: one subsequence vector per trace, ``sum_l |letters|^l`` booleans (584 for 8 letters at
 depth 3), built in ``O(len(t) * |letters|^depth)`` numpy operations, and one pass over the safe
