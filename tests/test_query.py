@@ -139,6 +139,25 @@ def cheapest(hypotheses, answers):
     return min(costs, default=float("inf"))
 
 
+def check_settling(space: VersionSpace, settle, expect, truth: MTA, seed: int) -> None:
+    """Draws 40 traces over "ab": each must get ``expect(answers, trace)`` (None before any safe
+    answer) from ``settle``, and one left open is answered by ``truth`` and added to ``space``.
+    All three outcomes (None, True, False) must occur."""
+    rng = np.random.default_rng(seed)
+    answers: list[tuple[str, bool]] = []
+    outcomes = set()
+    for _ in range(40):
+        trace = "".join(rng.choice(list(ALPHABET), size=rng.integers(0, 5)))
+        expected = expect(answers, trace) if any(y for _, y in answers) else None
+        assert settle(indices(trace)) == expected, (trace, answers)
+        outcomes.add(expected)
+        if expected is None:
+            label = truth.satisfied_by(trace)
+            answers.append((trace, label))
+            space.add(indices(trace), label)
+    assert outcomes == {None, True, False}
+
+
 @pytest.mark.parametrize(("truth", "cost_ratio"), [("ab", 1), ("ab", 2), ("b | aa", 1.5)])
 def test_occam_settles_exactly_when_the_opposite_label_costs_the_ratio_more(truth, cost_ratio):
     """Against brute force over every MTA of paths up to 2 letters over "ab", by total length."""
@@ -149,25 +168,16 @@ def test_occam_settles_exactly_when_the_opposite_label_costs_the_ratio_more(trut
         for r in range(1, len(paths) + 1)
         for chosen in itertools.combinations(paths, r)
     ]
-    rng = np.random.default_rng(2)
     space = VersionSpace(num_letters=2, depth=2, cost_ratio=cost_ratio)
-    answers: list[tuple[str, bool]] = []
-    outcomes = set()
-    for _ in range(40):
-        trace = "".join(rng.choice(list(ALPHABET), size=rng.integers(0, 5)))
-        expected = None
-        if any(y for _, y in answers):
-            base = cheapest(hypotheses, answers)
-            for label in (True, False):
-                if cheapest(hypotheses, [*answers, (trace, not label)]) > cost_ratio * base:
-                    expected = label
-        assert space.occam_settled(indices(trace)) == expected, (trace, answers)
-        outcomes.add(expected)
-        if expected is None:
-            label = truth.satisfied_by(trace)
-            answers.append((trace, label))
-            space.add(indices(trace), label)
-    assert outcomes == {None, True, False}
+
+    def expect(answers, trace):
+        base = cheapest(hypotheses, answers)
+        for label in (True, False):
+            if cheapest(hypotheses, [*answers, (trace, not label)]) > cost_ratio * base:
+                return label
+        return None
+
+    check_settling(space, space.occam_settled, expect, truth, seed=2)
 
 
 def test_occam_settles_what_the_exact_test_leaves_open():
@@ -286,29 +296,19 @@ def test_the_committee_settles_exactly_when_fewer_than_the_quorum_dissent(quorum
     ]  # fmt: skip
     truth = MTA.parse("b | aa", ALPHABET)
     space = VersionSpace(num_letters=2, depth=2, committee=6, noise=1.0, quorum=quorum, seed=5)
-    rng = np.random.default_rng(3)
-    answers: list[tuple[str, bool]] = []
-    outcomes = set()
-    for _ in range(40):
-        trace = "".join(rng.choice(list(ALPHABET), size=rng.integers(0, 5)))
-        expected = None
-        if any(y for _, y in answers):
-            consistent = [(used, h) for used, h in hypotheses
-                          if all(h.satisfied_by(t) == y for t, y in answers)]  # fmt: skip
-            columns, _ = space.optimum()
-            cheapest_label = bool(space.vector(indices(trace))[columns].any())
-            dissent = 0
-            for costs in space.member_costs:
-                _, best = min(consistent, key=lambda item: float(costs[item[0]].sum()))
-                dissent += best.satisfied_by(trace) != cheapest_label
-            expected = cheapest_label if dissent < quorum else None
-        assert space.committee_settled(indices(trace)) == expected, (trace, answers)
-        outcomes.add(expected)
-        if expected is None:
-            label = truth.satisfied_by(trace)
-            answers.append((trace, label))
-            space.add(indices(trace), label)
-    assert outcomes == {None, True, False}
+
+    def expect(answers, trace):
+        consistent = [(used, h) for used, h in hypotheses
+                      if all(h.satisfied_by(t) == y for t, y in answers)]  # fmt: skip
+        columns, _ = space.optimum()
+        cheapest_label = bool(space.vector(indices(trace))[columns].any())
+        dissent = 0
+        for costs in space.member_costs:
+            _, best = min(consistent, key=lambda item: float(costs[item[0]].sum()))
+            dissent += best.satisfied_by(trace) != cheapest_label
+        return cheapest_label if dissent < quorum else None
+
+    check_settling(space, space.committee_settled, expect, truth, seed=3)
 
 
 def test_the_members_are_those_of_the_brute_force_minimum():
