@@ -67,6 +67,7 @@ def run_all(args) -> list[dict]:
                         **({} if args.audit is None else {"audit": args.audit}),
                         **({} if args.committee_quorum is None
                            else {"committee_quorum": args.committee_quorum}),
+                        learn_implied=args.learn_implied,
                     )  # fmt: skip
                     result = run_online(
                         config, SHIELDS[args.env], constraint, out, progress=False,
@@ -202,6 +203,8 @@ def main(argv=None) -> int:
                         help="--query occam / committee: share of settled episodes asked anyway")
     parser.add_argument("--committee-quorum", type=int, default=None,
                         help="--query committee: dissenting members that make an episode asked")
+    parser.add_argument("--learn-implied", action="store_true",
+                        help="train on the labels the exact tests imply too (clean labels)")
     parser.add_argument("--refit-every", type=int, default=50)
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")

@@ -448,6 +448,51 @@ def test_under_committee_a_dissenting_phi_hat_alone_makes_an_episode_asked(tmp_p
     writer.close()
 
 
+def test_learn_implied_trains_on_what_the_exact_tests_settle_and_replays_it_on_resume(tmp_path):
+    """With ``learn_implied`` the learner's data holds the exactly settled labels too, in episode
+    order, never the committee's; a labeller rebuilt from the file holds the same data."""
+    from tljax.agents.online_labels import Labeller
+    from tljax.agents.online_loop import HostState
+    from tljax.feedback import Episode, LabelRecord, LabelsWriter, SimulatedOracle
+
+    config = OnlineConfig(query="committee", audit=0.0, learner_max_depth=2, seed=7,
+                          learn_implied=True)  # fmt: skip
+    truth = MTA.parse("a | cd", OCCAM_ALPHABET)
+    records = [LabelRecord(e, t, y, "simulated") for e, (t, y) in enumerate(OCCAM_ANSWERS)]
+    path = tmp_path / "labels.jsonl"
+    writer = LabelsWriter(path)
+    for record in records:
+        writer.append(record)
+    labeller = Labeller(config, SimulatedOracle(truth), records, len(records), OCCAM_ALPHABET,
+                        writer)  # fmt: skip
+    host = HostState(episodes=len(records), answers=len(records))
+    rng = np.random.default_rng(1)
+    kinds = []
+    for episode in range(len(records), len(records) + 40):
+        trace = "".join(rng.choice(list(OCCAM_ALPHABET), size=rng.integers(1, 5)))
+        exact = labeller.space.settled(indices(trace, OCCAM_ALPHABET))
+        before = len(labeller.traces)
+        asked, _ = labeller.label(Episode(episode, trace), host, may_ask=True)
+        kind = "asked" if asked else "implied" if exact is not None else "voted"
+        assert len(labeller.traces) == before + (kind != "voted"), (trace, kind)
+        if kind == "implied":
+            assert labeller.labels[-1] == exact == truth.satisfied_by(trace)
+        kinds.append(kind)
+    assert {"asked", "implied", "voted"} <= set(kinds)
+    writer.close()
+    done = len(records) + 40
+    resumed = Labeller(config, SimulatedOracle(truth), read_labels(path, OCCAM_ALPHABET), done,
+                       OCCAM_ALPHABET, LabelsWriter(tmp_path / "other.jsonl"))  # fmt: skip
+    assert (resumed.traces, resumed.labels) == (labeller.traces, labeller.labels)
+    plain = Labeller(config.replace(learn_implied=False), SimulatedOracle(truth),
+                     read_labels(path, OCCAM_ALPHABET), done, OCCAM_ALPHABET,
+                     LabelsWriter(tmp_path / "plain.jsonl"))  # fmt: skip
+    assert len(plain.traces) == host.answers < len(labeller.traces)
+    for bad in ({"query": "all"}, {"label_noise": 0.02}):
+        with pytest.raises(ValueError, match="'learn_implied' needs a selective 'query'"):
+            config.replace(**bad)
+
+
 def test_the_audit_draws_are_fixed_by_seed_and_episode_and_have_the_share():
     from tljax.agents.online_labels import audit_draw
 

@@ -94,6 +94,9 @@ def register(subparsers) -> None:
     p.add_argument("--committee-quorum", type=_count(1), default=None,
                    help="--query committee: dissenting members that make an episode asked "
                         "(default 2)")
+    p.add_argument("--learn-implied", action="store_true",
+                   help="a selective --query, clean labels: train the learner on the labels "
+                        "the exact tests imply as well as on the answers")
     p.add_argument("--label-budget", type=_count(1), default=None,
                    help="most answers in the whole run (default: no limit)")
     p.add_argument("--learner", choices=LEARNERS, default="tlnn")
@@ -142,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
             refit_every=args.refit_every, learner=args.learner,
             learner_max_depth=args.learner_max_depth, label_noise=args.label_noise,
             max_labels_per_refit=args.max_labels_per_refit, query=args.query,
-            label_budget=args.label_budget,
+            label_budget=args.label_budget, learn_implied=args.learn_implied,
             **({} if args.audit is None else {"audit": args.audit}), **committee,
             chunk_iterations=args.chunk_iterations,
         )  # fmt: skip

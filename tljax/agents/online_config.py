@@ -86,6 +86,9 @@ class OnlineConfig:
     committee_size: int = 8
     committee_noise: float = 1.0
     committee_quorum: int = 2
+    # Train the learner on the labels the exact tests imply as well as on the answers (a
+    # selective --query, clean labels only: with label noise the implication is not certain).
+    learn_implied: bool = False
     label_budget: int | None = None  # most answers in the whole run; None: no limit
     checkpoint_every: int = 20  # chunks
 
@@ -135,6 +138,11 @@ class OnlineConfig:
         if not 0.0 <= self.label_noise < 0.5:
             raise ValueError(
                 f"config field 'label_noise' must be in [0, 0.5), got {self.label_noise}"
+            )
+        if self.learn_implied and (self.query == "all" or self.label_noise > 0):
+            raise ValueError(
+                "config field 'learn_implied' needs a selective 'query' and 'label_noise' 0, "
+                f"got query {self.query!r}, label_noise {self.label_noise}"
             )
         if self.committee_quorum > self.committee_size:
             raise ValueError(

@@ -6,6 +6,9 @@ uncertain``: the :class:`~tljax.feedback.VersionSpace` of the answers already im
 ``--query occam``: also the cheapest consistent MTA does, by a cost ratio; ``--query
 committee``: also fewer than a quorum of a committee of cheap consistent MTAs dissent from it,
 and ``phi_hat`` does not) or skips each episode, appending every record to the labels file.
+The learner trains on the answers; with ``learn_implied`` (clean labels) also on the labels the
+exact tests settle, which every hypothesis consistent with the answers gives, but never on
+those occam or the committee settle.
 
 Occam and committee settling trust the learner's bias and can be wrong while the answers are
 few; with nothing to show it, a wrong ``phi_hat`` would stay for good. So a share ``audit`` of
@@ -91,11 +94,10 @@ class Labeller:
                  episodes: int, alphabet: str, writer: LabelsWriter):
         self.config, self.oracle, self.alphabet, self.writer = config, oracle, alphabet, writer
         latest = {r.episode: r for r in records if r.episode >= 0}
-        answered = [latest[e] for e in sorted(latest) if e < episodes]
-        answered = [r for r in answered if r.label is not None and r.source != SETTLED]
+        done = [latest[e] for e in sorted(latest) if e < episodes and latest[e].label is not None]
         self.pending = {e: r for e, r in latest.items() if e >= episodes}
-        self.traces = [r.trace for r in answered]
-        self.labels = [bool(r.label) for r in answered]
+        self.traces: list[str] = []  # the learner's data: the answers (and implied labels)
+        self.labels: list[bool] = []
         self.space = None
         if config.query != "all":
             noisy = config.label_noise > 0
@@ -104,8 +106,20 @@ class Labeller:
                 committee=config.committee_size, noise=config.committee_noise,
                 quorum=config.committee_quorum, seed=config.seed,
             )  # fmt: skip
-            for trace, label in zip(self.traces, self.labels, strict=True):
-                self.space.add(self._indices(trace), label)
+        for record in done:  # in episode order, as they were decided
+            if record.source != SETTLED:
+                self._learn(record.trace, bool(record.label), answer=True)
+            elif config.learn_implied and self.space.settled(
+                self._indices(record.trace)
+            ) == bool(record.label):  # implied then, by the answers before it
+                self._learn(record.trace, bool(record.label), answer=False)
+
+    def _learn(self, trace: str, label: bool, answer: bool) -> None:
+        """Adds a label to the learner's data, and an answer to the version space."""
+        self.traces.append(trace)
+        self.labels.append(label)
+        if answer and self.space is not None:
+            self.space.add(self._indices(trace), label)
 
     def _indices(self, trace: str) -> np.ndarray:
         return np.array([self.alphabet.index(c) for c in trace], np.int64)
@@ -137,6 +151,7 @@ class Labeller:
         if self.space is not None:
             letters = self._indices(episode.trace)
             settled = self.space.settled(letters)
+            implied = settled is not None
             if settled is None and config.query in BIASED_MODES:
                 if host.distrust > 0:
                     host.distrust -= 1
@@ -155,6 +170,8 @@ class Labeller:
             if settled is not None:
                 self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
                 host.settled += 1
+                if implied and config.learn_implied:
+                    self._learn(episode.trace, settled, answer=False)
                 return False, str(int(settled))
         before = self.pending.get(episode.episode)
         if before is not None and before.trace == episode.trace and before.source != SETTLED:
@@ -174,9 +191,6 @@ class Labeller:
             if bool(record.label) != audit:  # the learner's bias was wrong here: ask on a while
                 host.contradicted += 1
                 host.distrust = config.refit_every
-        self.traces.append(episode.trace)
-        self.labels.append(bool(record.label))
-        if self.space is not None:
-            self.space.add(letters, bool(record.label))
+        self._learn(episode.trace, bool(record.label), answer=True)
         host.answers += 1
         return True, str(int(record.label))

@@ -108,10 +108,11 @@ def online_config_diff(config: OnlineConfig, saved: dict[str, Any]) -> list[str]
     """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's.
 
     ``audit`` counts only under ``--query occam`` or ``committee``, and a run saved before the
-    field existed made no audits (0); the committee's fields count only under ``--query
-    committee``. Any other field missing from the saved config differs.
+    field existed made no audits (0), nor learned from implied labels; the committee's fields
+    count only under ``--query committee``. Any other field missing from the saved config
+    differs.
     """
-    saved = {"audit": 0.0, **saved}
+    saved = {"audit": 0.0, "learn_implied": False, **saved}
     ours = config.to_dict()
     skip = set(ONLINE_HOST_FIELDS)
     if config.query not in BIASED_MODES:
