@@ -130,6 +130,35 @@ def test_resume_keeps_the_query_state(uncertain_runs):
             assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
 
 
+@pytest.fixture(scope="module")
+def committee_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("committee")
+    config = OnlineConfig(
+        num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="committee",
+        audit=0.3, learn_implied=True, checkpoint_every=1,
+    )  # fmt: skip
+    shield = "pretrained/letter-shield"
+    whole = run_online(config, shield, "ab | cd", str(base / "whole"), progress=False)
+    run_online(config.replace(episodes=48), shield, "ab | cd", str(base / "cut"), progress=False)
+    resumed = run_online(config, shield, "ab | cd", str(base / "cut"), progress=False,
+                         resume=True)  # fmt: skip
+    return base, whole, resumed
+
+
+@pytest.mark.heavy
+def test_resume_keeps_the_committee_state(committee_runs):
+    """The vote, the audits, phi_hat's vote and the implied labels all resume exactly."""
+    base, whole, resumed = committee_runs
+    assert whole["settled"] > 0 and whole["audited"] > 0
+    timing = {"wall_s", "env_steps_per_s", "env_steps_per_s_inner", "refit_s_total",
+              "refit_s_median", "compile_s", "shield"}  # fmt: skip
+    assert {k: v for k, v in whole.items() if k not in timing} == {
+        k: v for k, v in resumed.items() if k not in timing
+    }
+    with open(base / "whole" / "labels.jsonl") as a, open(base / "cut" / "labels.jsonl") as b:
+        assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
+
+
 # --- --query occam: the cheapest consistent MTA decides, with a cost margin -------------------
 
 

@@ -140,8 +140,8 @@ class Labeller:
         text is ``"1"`` / ``"0"`` for an answer or a settled label, ``""`` for none or a skip.
 
         ``phi_hat`` is the hypothesis the agent follows: under ``--query committee`` it is a
-        member too, and its dissent alone makes the episode asked, since the learner trains on
-        answers only and nothing else would correct it."""
+        member too, and its dissent alone makes the episode asked, since the learner never
+        trains on what the vote settles and nothing else would correct it."""
         config = self.config
         if not may_ask:
             return False, ""

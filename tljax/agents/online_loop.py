@@ -449,6 +449,7 @@ def run_online(
         "audited": host.audited, "contradicted": host.contradicted, "query": config.query,
         "audit": config.audit if config.query in BIASED_MODES else None,
         "committee_size": config.committee_size if config.query == "committee" else None,
+        "learn_implied": config.learn_implied,
         "label_budget": config.label_budget,
         "refits": host.refits, "learned": host.learned or "false",
         "learned_equivalent": bool(learned_mta is not None and equivalent(learned_mta, truth)[0]),
