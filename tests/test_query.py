@@ -87,19 +87,37 @@ def test_with_a_margin_one_unsafe_answer_does_not_forbid_a_path():
     assert lenient.settled(indices("ab")) is False
 
 
-@pytest.fixture(scope="module")
-def uncertain_runs(tmp_path_factory):
-    base = tmp_path_factory.mktemp("query")
-    config = OnlineConfig(
-        num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="uncertain",
-        label_budget=40, checkpoint_every=1,
-    )  # fmt: skip
+TIMING = {"wall_s", "env_steps_per_s", "env_steps_per_s_inner", "refit_s_total",
+          "refit_s_median", "compile_s", "shield"}  # fmt: skip
+
+
+def whole_and_resumed(base, config: OnlineConfig):
+    """One run of ``config`` whole (``base/whole``), one cut at 48 episodes and resumed
+    (``base/cut``): ``(base, whole results, resumed results)``."""
     shield = "pretrained/letter-shield"
     whole = run_online(config, shield, "ab | cd", str(base / "whole"), progress=False)
     run_online(config.replace(episodes=48), shield, "ab | cd", str(base / "cut"), progress=False)
     resumed = run_online(config, shield, "ab | cd", str(base / "cut"), progress=False,
                          resume=True)  # fmt: skip
     return base, whole, resumed
+
+
+def assert_resumed_like_whole(base, whole: dict, resumed: dict) -> None:
+    """The results (timings aside) and the labels files of the two runs are equal."""
+    assert {k: v for k, v in whole.items() if k not in TIMING} == {
+        k: v for k, v in resumed.items() if k not in TIMING
+    }
+    with open(base / "whole" / "labels.jsonl") as a, open(base / "cut" / "labels.jsonl") as b:
+        assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
+
+
+@pytest.fixture(scope="module")
+def uncertain_runs(tmp_path_factory):
+    config = OnlineConfig(
+        num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="uncertain",
+        label_budget=40, checkpoint_every=1,
+    )  # fmt: skip
+    return whole_and_resumed(tmp_path_factory.mktemp("query"), config)
 
 
 @pytest.mark.heavy
@@ -119,44 +137,24 @@ def test_the_budget_is_never_exceeded_and_the_file_says_which_episodes_were_sett
 
 
 def test_resume_keeps_the_query_state(uncertain_runs):
-    base, whole, resumed = uncertain_runs
-    timing = {"wall_s", "env_steps_per_s", "env_steps_per_s_inner", "refit_s_total",
-              "refit_s_median", "compile_s"}  # fmt: skip
-    assert {k: v for k, v in whole.items() if k not in timing | {"shield"}} == {
-        k: v for k, v in resumed.items() if k not in timing | {"shield"}
-    }
-    for name in ("labels.jsonl",):
-        with open(base / "whole" / name) as a, open(base / "cut" / name) as b:
-            assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
+    assert_resumed_like_whole(*uncertain_runs)
 
 
 @pytest.fixture(scope="module")
 def committee_runs(tmp_path_factory):
-    base = tmp_path_factory.mktemp("committee")
     config = OnlineConfig(
         num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="committee",
         audit=0.3, learn_implied=True, checkpoint_every=1,
     )  # fmt: skip
-    shield = "pretrained/letter-shield"
-    whole = run_online(config, shield, "ab | cd", str(base / "whole"), progress=False)
-    run_online(config.replace(episodes=48), shield, "ab | cd", str(base / "cut"), progress=False)
-    resumed = run_online(config, shield, "ab | cd", str(base / "cut"), progress=False,
-                         resume=True)  # fmt: skip
-    return base, whole, resumed
+    return whole_and_resumed(tmp_path_factory.mktemp("committee"), config)
 
 
 @pytest.mark.heavy
 def test_resume_keeps_the_committee_state(committee_runs):
     """The vote, the audits, phi_hat's vote and the implied labels all resume exactly."""
-    base, whole, resumed = committee_runs
+    _, whole, _ = committee_runs
     assert whole["settled"] > 0 and whole["audited"] > 0
-    timing = {"wall_s", "env_steps_per_s", "env_steps_per_s_inner", "refit_s_total",
-              "refit_s_median", "compile_s", "shield"}  # fmt: skip
-    assert {k: v for k, v in whole.items() if k not in timing} == {
-        k: v for k, v in resumed.items() if k not in timing
-    }
-    with open(base / "whole" / "labels.jsonl") as a, open(base / "cut" / "labels.jsonl") as b:
-        assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
+    assert_resumed_like_whole(*committee_runs)
 
 
 # --- --query occam: the cheapest consistent MTA decides, with a cost margin -------------------
