@@ -28,7 +28,13 @@ import re
 
 import numpy as np
 
-from tljax.agents.online_config import METHODS, QUERY_MODES, OnlineConfig
+from tljax.agents.online_config import (
+    AUDIT_SCHEDULES,
+    LEARNERS,
+    METHODS,
+    QUERY_MODES,
+    OnlineConfig,
+)
 from tljax.agents.online_loop import run_online
 
 SHIELDS = {"Letter-7x7": "pretrained/letter-shield", "Maze-11x11": "pretrained/maze-shield"}
@@ -65,9 +71,11 @@ def run_all(args) -> list[dict]:
                         max_episode_steps=HORIZON[args.env], label_noise=args.label_noise,
                         query=args.query, refit_every=args.refit_every,
                         **({} if args.audit is None else {"audit": args.audit}),
+                        **({} if args.audit_schedule is None
+                           else {"audit_schedule": args.audit_schedule}),
                         **({} if args.committee_quorum is None
                            else {"committee_quorum": args.committee_quorum}),
-                        learn_implied=args.learn_implied,
+                        learn_implied=args.learn_implied, learner=args.learner,
                     )  # fmt: skip
                     result = run_online(
                         config, SHIELDS[args.env], constraint, out, progress=False,
@@ -201,10 +209,14 @@ def main(argv=None) -> int:
     parser.add_argument("--query", default="all", choices=QUERY_MODES)
     parser.add_argument("--audit", type=float, default=None,
                         help="--query occam / committee: share of settled episodes asked anyway")
+    parser.add_argument("--audit-schedule", default=None, choices=AUDIT_SCHEDULES,
+                        help="--query occam / committee: fixed or harmonic audit share")
     parser.add_argument("--committee-quorum", type=int, default=None,
                         help="--query committee: dissenting members that make an episode asked")
     parser.add_argument("--learn-implied", action="store_true",
                         help="train on the labels the exact tests imply too (clean labels)")
+    parser.add_argument("--learner", default="tlnn", choices=LEARNERS,
+                        help="the outer loop's learner: the TLNN, or the exact ILP")
     parser.add_argument("--refit-every", type=int, default=50)
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")

@@ -564,12 +564,15 @@ def online(tmp_path, *args: str) -> tuple[list[str], pathlib.Path]:
          "mentions 'f'"),
         (["--query", "uncertain", "--audit", "0.2"],
          "--audit applies to --query occam or committee only"),
+        (["--query", "all", "--audit-schedule", "harmonic"],
+         "--audit-schedule applies to --query occam or committee only"),
         (["--query", "occam", "--committee-size", "4"],
          "--committee-size applies to --query committee only"),
         (["--query", "committee", "--committee-noise", "0"], "'committee_noise' must be positive"),
     ],
     ids=["unknown-letter", "bad-syntax", "false", "bad-oracle", "other-env", "maze-reward",
-         "audit-without-occam", "committee-size-without-committee", "committee-noise-zero"],
+         "audit-without-occam", "audit-schedule-without-occam",
+         "committee-size-without-committee", "committee-noise-zero"],
 )  # fmt: skip
 def test_cli_rejects_bad_input(tmp_path, capsys, args, message):
     shield = [] if "--shield" in args else ["--shield", LETTER_SHIELD]

@@ -144,14 +144,15 @@ def test_resume_keeps_the_query_state(uncertain_runs):
 def committee_runs(tmp_path_factory):
     config = OnlineConfig(
         num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="committee",
-        audit=0.3, learn_implied=True, checkpoint_every=1,
+        audit=0.3, audit_schedule="harmonic", learn_implied=True, checkpoint_every=1,
     )  # fmt: skip
     return whole_and_resumed(tmp_path_factory.mktemp("committee"), config)
 
 
 @pytest.mark.heavy
 def test_resume_keeps_the_committee_state(committee_runs):
-    """The vote, the audits, phi_hat's vote and the implied labels all resume exactly."""
+    """The vote, the audits (their harmonic schedule), phi_hat's vote and the implied labels
+    all resume exactly."""
     _, whole, _ = committee_runs
     assert whole["settled"] > 0 and whole["audited"] > 0
     assert_resumed_like_whole(*committee_runs)
@@ -238,12 +239,14 @@ OCCAM_ALPHABET = "abcd"
 OCCAM_ANSWERS = [("ab", True), ("b", False), ("c", False), ("d", False)]
 
 
-def occam_labeller(tmp_path, audit: float, name: str = "labels.jsonl"):
+def occam_labeller(tmp_path, audit: float, name: str = "labels.jsonl",
+                   schedule: str = "fixed"):
     from tljax.agents.online_labels import Labeller
     from tljax.agents.online_loop import HostState
     from tljax.feedback import LabelRecord, LabelsWriter, SimulatedOracle
 
-    config = OnlineConfig(query="occam", audit=audit, learner_max_depth=2, refit_every=2)
+    config = OnlineConfig(query="occam", audit=audit, learner_max_depth=2, refit_every=2,
+                          audit_schedule=schedule)  # fmt: skip
     truth = MTA.parse("a | cd", OCCAM_ALPHABET)
     records = [LabelRecord(e, t, y, "simulated") for e, (t, y) in enumerate(OCCAM_ANSWERS)]
     writer = LabelsWriter(tmp_path / name)
@@ -284,6 +287,48 @@ def test_an_audit_that_agrees_only_counts(tmp_path):
     assert labeller.label(Episode(4, "bd"), host, may_ask=True) == (True, "0")
     assert (host.audited, host.contradicted, host.distrust) == (1, 0, 0)
     writer.close()
+
+
+def test_the_harmonic_schedule_thins_audits_while_they_agree_and_resets_at_a_contradiction(
+    tmp_path,
+):
+    from tljax.agents.online_labels import audit_draw, audit_share
+    from tljax.feedback import Episode
+
+    labeller, host, writer = occam_labeller(tmp_path, audit=1.0, schedule="harmonic")
+    config = labeller.config
+    assert audit_share(config, host) == 1.0
+    assert labeller.label(Episode(4, "bd"), host, may_ask=True) == (True, "0")  # agrees
+    assert (host.audited, host.audits_agreed) == (1, 1) and audit_share(config, host) == 0.5
+    # "cd" is open and occam settles it (wrongly): audited only where the draw is under 1/2.
+    settled_at = next(e for e in range(5, 50) if audit_draw(config.seed, e) >= 0.5)
+    assert labeller.label(Episode(settled_at, "cd"), host, may_ask=True) == (False, "0")
+    audited_at = next(e for e in range(settled_at, 50) if audit_draw(config.seed, e) < 0.5)
+    assert labeller.label(Episode(audited_at, "cd"), host, may_ask=True) == (True, "1")
+    assert (host.audited, host.contradicted, host.audits_agreed) == (2, 1, 0)
+    assert audit_share(config, host) == 1.0 and host.distrust == config.refit_every
+    fixed = config.replace(audit_schedule="fixed", audit=0.3)
+    assert audit_share(fixed, host.__class__(audits_agreed=5)) == 0.3  # fixed ignores k
+    writer.close()
+
+
+def test_harmonic_audits_of_n_agreeing_settles_number_about_sqrt_2_audit_n():
+    """The count the config's comment states, with the real draws: audit share a = 0.1 of
+    n = 4000 settled episodes asks a * n = 400 under the fixed schedule and about
+    sqrt(2 * a * n) = 28 under the harmonic one, when every audit agrees."""
+    from tljax.agents.online_labels import audit_draw, audit_share
+    from tljax.agents.online_loop import HostState
+
+    for seed in range(3):
+        config = OnlineConfig(query="committee", audit=0.1, audit_schedule="harmonic", seed=seed)
+        host = HostState()
+        for episode in range(4000):
+            if audit_draw(seed, episode) < audit_share(config, host):
+                host.audited += 1
+                host.audits_agreed += 1
+        assert 0.6 * 28 <= host.audited <= 1.5 * 28
+    with pytest.raises(ValueError, match="'audit_schedule' must be one of"):
+        OnlineConfig(query="committee", audit_schedule="decaying")
 
 
 def test_distrust_asks_what_occam_would_settle_but_not_what_the_exact_tests_settle(tmp_path):
@@ -560,6 +605,12 @@ def test_the_committee_fields_count_on_resume_only_under_query_committee():
     from tljax.agents.online_loop import online_config_diff
 
     committee = OnlineConfig(query="committee").to_dict()
+    no_schedule = {k: v for k, v in committee.items() if k != "audit_schedule"}
+    assert online_config_diff(OnlineConfig(query="committee"), no_schedule) == []  # fixed then
+    assert online_config_diff(OnlineConfig(query="committee", audit_schedule="harmonic"),
+                              no_schedule) == ["audit_schedule"]  # fmt: skip
+    plain = OnlineConfig().to_dict()
+    assert online_config_diff(OnlineConfig(audit_schedule="harmonic"), plain) == []  # all: none
     assert online_config_diff(OnlineConfig(query="committee", committee_size=4), committee) == [
         "committee_size"
     ]

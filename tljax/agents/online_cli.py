@@ -13,6 +13,7 @@ import os
 import sys
 
 from tljax.agents.online_config import (
+    AUDIT_SCHEDULES,
     BIASED_MODES,
     LEARNERS,
     METHODS,
@@ -87,6 +88,10 @@ def register(subparsers) -> None:
                    help="--query occam / committee: the share of the episodes it settles asked "
                         "anyway; a contradicting answer turns it off for --refit-every open "
                         "episodes (default 0.1; 0: never audit)")
+    p.add_argument("--audit-schedule", choices=AUDIT_SCHEDULES, default=None,
+                   help="--query occam / committee: fixed: audit that share throughout; "
+                        "harmonic: audit --audit / (1 + k) after k audits in a row that agreed "
+                        "(default fixed)")
     p.add_argument("--committee-size", type=_count(1), default=None,
                    help="--query committee: members besides the cheapest MTA (default 8)")
     p.add_argument("--committee-noise", type=float, default=None,
@@ -122,10 +127,11 @@ def run(args: argparse.Namespace) -> int:
     )
     constraint = args.constraint or "ab | cd"
     out = args.out or os.path.join("runs", f"online-{args.method}")
-    if args.audit is not None and args.query not in BIASED_MODES:
-        print(f"online: --audit applies to --query occam or committee only, not {args.query}",
-              file=sys.stderr)  # fmt: skip
-        return 2
+    for flag, value in (("--audit", args.audit), ("--audit-schedule", args.audit_schedule)):
+        if value is not None and args.query not in BIASED_MODES:
+            print(f"online: {flag} applies to --query occam or committee only, not {args.query}",
+                  file=sys.stderr)  # fmt: skip
+            return 2
     committee = {name: value for name, value in (("committee_size", args.committee_size),
                                                  ("committee_noise", args.committee_noise),
                                                  ("committee_quorum", args.committee_quorum))
@@ -146,7 +152,9 @@ def run(args: argparse.Namespace) -> int:
             learner_max_depth=args.learner_max_depth, label_noise=args.label_noise,
             max_labels_per_refit=args.max_labels_per_refit, query=args.query,
             label_budget=args.label_budget, learn_implied=args.learn_implied,
-            **({} if args.audit is None else {"audit": args.audit}), **committee,
+            **({} if args.audit is None else {"audit": args.audit}),
+            **({} if args.audit_schedule is None else {"audit_schedule": args.audit_schedule}),
+            **committee,
             chunk_iterations=args.chunk_iterations,
         )  # fmt: skip
         results = run_online(

@@ -11,6 +11,7 @@ METHODS = ("proposed", "reward-shaping", "naive-shield", "known")
 LEARNERS = ("tlnn", "ilp")
 QUERY_MODES = ("all", "uncertain", "occam", "committee")  # see tljax.feedback.query
 BIASED_MODES = ("occam", "committee")  # settle by the learner's bias, so they audit
+AUDIT_SCHEDULES = ("fixed", "harmonic")
 
 # Fields that only steer the host loop or the labelling: a resumed run may change them freely.
 ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
@@ -81,6 +82,11 @@ class OnlineConfig:
     # leave open) asked anyway; an answer that contradicts the settled label turns that settling
     # off for the next refit_every open episodes (tljax.agents.online_labels.Labeller).
     audit: float = 0.1
+    # "fixed": audit that share throughout; "harmonic": audit a share audit / (1 + k), k the
+    # audits in a row whose answer agreed, so audits thin out while they keep agreeing (about
+    # sqrt(2 * audit * n) of n such episodes instead of audit * n) and return to the full share
+    # at a contradiction.
+    audit_schedule: str = "fixed"
     # --query committee: its members besides the cheapest MTA, the spread of their log path
     # costs, and how many of them must dissent for an episode to be asked (tljax.feedback.query).
     committee_size: int = 8
@@ -138,6 +144,11 @@ class OnlineConfig:
         if not 0.0 <= self.label_noise < 0.5:
             raise ValueError(
                 f"config field 'label_noise' must be in [0, 0.5), got {self.label_noise}"
+            )
+        if self.audit_schedule not in AUDIT_SCHEDULES:
+            raise ValueError(
+                f"config field 'audit_schedule' must be one of {AUDIT_SCHEDULES}, "
+                f"got {self.audit_schedule!r}"
             )
         if self.learn_implied and (self.query == "all" or self.label_noise > 0):
             raise ValueError(

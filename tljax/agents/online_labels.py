@@ -15,7 +15,8 @@ few; with nothing to show it, a wrong ``phi_hat`` would stay for good. So a shar
 the episodes they settle is asked anyway (drawn from the seed and the episode, so a resumed run
 audits the same ones), and an audited answer that contradicts the settled label turns that
 settling off for the next ``refit_every`` open episodes: they are asked, and the refit they
-make due sees them.
+make due sees them. Under ``audit_schedule="harmonic"`` the share falls as ``audit / (1 + k)``
+after ``k`` audits in a row that agreed, and is whole again after a contradiction.
 """
 
 from __future__ import annotations
@@ -72,6 +73,15 @@ def audit_draw(seed: int, episode: int) -> float:
     """A uniform number in ``[0, 1)`` fixed by the run's seed and the episode, so that a resumed
     run audits the same episodes."""
     return float(np.random.default_rng((seed, episode, AUDIT_STREAM)).random())
+
+
+def audit_share(config: OnlineConfig, host: HostState) -> float:
+    """The chance that an episode occam or the committee settles is asked anyway: ``audit``, or
+    under the ``harmonic`` schedule ``audit / (1 + k)`` after ``k`` audits in a row that
+    agreed."""
+    if config.audit_schedule == "harmonic":
+        return config.audit / (1 + host.audits_agreed)
+    return config.audit
 
 
 class Labeller:
@@ -164,7 +174,7 @@ class Labeller:
                             and phi_hat.satisfied_by(episode.trace) != settled):  # fmt: skip
                         settled = None
                     if settled is not None and audit_draw(config.seed, episode.episode) < (
-                        config.audit
+                        audit_share(config, host)
                     ):
                         audit, settled = settled, None
             if settled is not None:
@@ -191,6 +201,9 @@ class Labeller:
             if bool(record.label) != audit:  # the learner's bias was wrong here: ask on a while
                 host.contradicted += 1
                 host.distrust = config.refit_every
+                host.audits_agreed = 0
+            else:
+                host.audits_agreed += 1
         self._learn(episode.trace, bool(record.label), answer=True)
         host.answers += 1
         return True, str(int(record.label))

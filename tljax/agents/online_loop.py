@@ -67,6 +67,8 @@ class HostState:
             (``audit``).
         contradicted: audited episodes whose answer was not the label it would have given.
         distrust: open episodes still to be asked, that settling off, after a contradiction.
+        audits_agreed: audits in a row whose answer agreed with the settled label (the
+            ``harmonic`` audit schedule's ``k``).
         refits: refits done.
         answers_at_refit: ``answers`` at the last refit.
         settled_at_refit: ``settled`` at the last refit.
@@ -91,6 +93,7 @@ class HostState:
     audited: int = 0
     contradicted: int = 0
     distrust: int = 0
+    audits_agreed: int = 0
     refits: int = 0
     answers_at_refit: int = 0
     settled_at_refit: int = 0
@@ -107,16 +110,16 @@ class HostState:
 def online_config_diff(config: OnlineConfig, saved: dict[str, Any]) -> list[str]:
     """The fields (host-only ones aside) in which ``config`` differs from a checkpoint's.
 
-    ``audit`` counts only under ``--query occam`` or ``committee``, and a run saved before the
-    field existed made no audits (0), nor learned from implied labels; the committee's fields
-    count only under ``--query committee``. Any other field missing from the saved config
-    differs.
+    ``audit`` and ``audit_schedule`` count only under ``--query occam`` or ``committee``, and a
+    run saved before a field existed made no audits (0), audited a fixed share, nor learned from
+    implied labels; the committee's fields count only under ``--query committee``. Any other
+    field missing from the saved config differs.
     """
-    saved = {"audit": 0.0, "learn_implied": False, **saved}
+    saved = {"audit": 0.0, "audit_schedule": "fixed", "learn_implied": False, **saved}
     ours = config.to_dict()
     skip = set(ONLINE_HOST_FIELDS)
     if config.query not in BIASED_MODES:
-        skip.add("audit")
+        skip |= {"audit", "audit_schedule"}
     if config.query != "committee":
         skip |= {"committee_size", "committee_noise", "committee_quorum"}
     return sorted(k for k in ours if k not in skip and saved.get(k) != ours[k])
@@ -448,6 +451,7 @@ def run_online(
         "labels": host.answers, "asked": host.asked, "settled": host.settled,
         "audited": host.audited, "contradicted": host.contradicted, "query": config.query,
         "audit": config.audit if config.query in BIASED_MODES else None,
+        "audit_schedule": config.audit_schedule if config.query in BIASED_MODES else None,
         "committee_size": config.committee_size if config.query == "committee" else None,
         "learn_implied": config.learn_implied,
         "label_budget": config.label_budget,
