@@ -34,6 +34,11 @@ import os
 import numpy as np
 
 
+def run_set(tag: str, runs: list[dict]) -> tuple:
+    """What a mode is compared within: the set (the tag's first word), the noise, the learner."""
+    return tag.split("-")[0], runs[0]["label_noise"], runs[0].get("learner", "tlnn")
+
+
 def load(work: str, tag: str, env: str) -> list[dict]:
     runs = []
     for path in sorted(glob.glob(os.path.join(work, tag, env, "proposed", "*", "seed*"))):
@@ -96,10 +101,10 @@ def main(argv=None) -> int:
             f"{st['equivalent']:.2f} | {st['violations']:.1f} |"
         )
     for tag, runs in groups.items():
-        # Each selective mode against the `all` runs of its set (the tag's first word) and noise.
-        key = (tag.split("-")[0], runs[0]["label_noise"])
-        base = next((t for t, rs in groups.items() if rs[0]["query"] == "all"
-                     and (t.split("-")[0], rs[0]["label_noise"]) == key), None)  # fmt: skip
+        # Each selective mode against the `all` runs of its set, noise and learner.
+        key = run_set(tag, runs)
+        base = next((t for t, rs in groups.items()
+                     if rs[0]["query"] == "all" and run_set(t, rs) == key), None)  # fmt: skip
         if runs[0]["query"] == "all" or base is None:
             continue
         a, u = stats[base], stats[tag]
