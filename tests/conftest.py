@@ -24,7 +24,12 @@ its evaluation anew on every call), so the session also keeps JAX's persistent c
 in ``.pytest_cache/jax-compile`` (unless ``JAX_COMPILATION_CACHE_DIR`` says otherwise), shared by
 the xdist workers: a program compiled once is loaded, not compiled again, by the next call, the
 next test or the next run. A cache entry is keyed by the program, the flags and the jax version,
-so results do not depend on it. A fresh clone starts with it empty.
+so results do not depend on it. A fresh clone starts with it empty. Every program is cached,
+not only those that took over a second to compile (JAX's default): the many small ones are
+compiled again by the other worker and by the subprocess tests otherwise. From a fresh clone
+that took the default suite's tests from 406 s and 394 s to 353 s and 354 s (2026-12-20, 2
+cores, quiet, two runs each way, interleaved), with about 2000 cache entries (57 MB) against 65
+(38 MB).
 
 The fixtures below are the tiny pre-training run (``shield_tiny.TINY``) that
 test_shield_train.py, test_shield_branch.py and test_shield_warm_start.py share, built once per
@@ -41,6 +46,7 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR",
     str(pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compile"),
 )
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import chex  # noqa: E402 (after the XLA flags)
 import jax  # noqa: E402
