@@ -26,15 +26,14 @@ Usage: python experiments/diagnostics/answer_reasons.py --tags TAG [TAG ...]
 
 from __future__ import annotations
 
-import argparse
 import csv
-import glob
 import json
 import os
 from collections import Counter
 from types import SimpleNamespace
 
 import numpy as np
+import online_runs  # beside this script
 
 from tljax.agents import checkpoint
 from tljax.agents.online_labels import audit_draw, audit_share
@@ -104,31 +103,25 @@ def reasons(run: str, alphabet: str, first_batch: int) -> tuple[dict, Counter, i
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tags", nargs="+", required=True)
-    parser.add_argument("--env", default="Letter-7x7")
-    parser.add_argument("--work", default="runs/online-experiment")
-    parser.add_argument("--alphabet", default="abcdefgh", help="the env's letters (Letter-7x7's)")
+    parser = online_runs.parser(__doc__)
     parser.add_argument("--first-batch", type=int, default=16,
                         help="episodes before the first refit (the online num_envs)")
     args = parser.parse_args(argv)
     total, runs, tlnn, ilp = Counter(), 0, [], []
-    for tag in args.tags:
-        for run in sorted(glob.glob(os.path.join(args.work, tag, args.env, "proposed", "*",
-                                                 "seed*"))):  # fmt: skip
-            config = checkpoint.read_meta(os.path.join(run, "checkpoints"))["config"]
-            if config["query"] != "committee" or config["label_noise"] > 0:
-                continue
-            result, counts, ilp_equivalent = reasons(run, args.alphabet, args.first_batch)
-            total.update(counts)
-            runs += 1
-            tlnn.append(result["labels_to_equivalent"])
-            ilp.append(ilp_equivalent)
-            print(json.dumps({"tag": tag, "constraint": result["constraint"],
-                              "seed": result["seed"],
-                              "labels_to_equivalent": result["labels_to_equivalent"],
-                              "ilp_equivalent": ilp_equivalent,
-                              "reasons": dict(sorted(counts.items()))}))  # fmt: skip
+    for tag, run in online_runs.run_dirs(args):
+        config = checkpoint.read_meta(os.path.join(run, "checkpoints"))["config"]
+        if config["query"] != "committee" or config["label_noise"] > 0:
+            continue
+        result, counts, ilp_equivalent = reasons(run, args.alphabet, args.first_batch)
+        total.update(counts)
+        runs += 1
+        tlnn.append(result["labels_to_equivalent"])
+        ilp.append(ilp_equivalent)
+        print(json.dumps({"tag": tag, "constraint": result["constraint"],
+                          "seed": result["seed"],
+                          "labels_to_equivalent": result["labels_to_equivalent"],
+                          "ilp_equivalent": ilp_equivalent,
+                          "reasons": dict(sorted(counts.items()))}))  # fmt: skip
     both = [(t, i) for t, i in zip(tlnn, ilp, strict=True) if None not in (t, i)]
     print(json.dumps({
         "runs": runs, "reasons_per_run": {k: round(v / max(runs, 1), 2)

@@ -14,13 +14,12 @@ Usage: python experiments/diagnostics/committee_dissent.py --tags TAG [TAG ...]
 
 from __future__ import annotations
 
-import argparse
-import glob
 import json
 import os
 from collections import Counter
 
 import numpy as np
+import online_runs  # beside this script
 
 from tljax.agents import checkpoint
 from tljax.feedback import SETTLED, VersionSpace
@@ -59,22 +58,15 @@ def dissent_counts(run: str, alphabet: str) -> tuple[dict, Counter]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tags", nargs="+", required=True)
-    parser.add_argument("--env", default="Letter-7x7")
-    parser.add_argument("--work", default="runs/online-experiment")
-    parser.add_argument("--alphabet", default="abcdefgh", help="the env's letters (Letter-7x7's)")
-    args = parser.parse_args(argv)
+    args = online_runs.parser(__doc__).parse_args(argv)
     total = Counter()
-    for tag in args.tags:
-        for run in sorted(glob.glob(os.path.join(args.work, tag, args.env, "proposed", "*",
-                                                 "seed*"))):  # fmt: skip
-            result, counts = dissent_counts(run, args.alphabet)
-            total.update(counts)
-            print(json.dumps({"tag": tag, "constraint": result["constraint"],
-                              "seed": result["seed"],
-                              "counts": {f"{d} dissent, {'wrong' if w else 'right'}": n
-                                         for (d, w), n in sorted(counts.items())}}))  # fmt: skip
+    for tag, run in online_runs.run_dirs(args):
+        result, counts = dissent_counts(run, args.alphabet)
+        total.update(counts)
+        print(json.dumps({"tag": tag, "constraint": result["constraint"],
+                          "seed": result["seed"],
+                          "counts": {f"{d} dissent, {'wrong' if w else 'right'}": n
+                                     for (d, w), n in sorted(counts.items())}}))  # fmt: skip
     shares = {}
     for dissent in sorted({d for d, _ in total}):
         wrong, right = total[(dissent, True)], total[(dissent, False)]

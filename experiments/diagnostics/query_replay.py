@@ -21,12 +21,11 @@ Usage: python experiments/diagnostics/query_replay.py --tags fresh-all fresh2-al
 
 from __future__ import annotations
 
-import argparse
-import glob
 import json
 import os
 
 import numpy as np
+import online_runs  # beside this script
 
 from tljax.feedback import VersionSpace
 from tljax.learn.features import prefix_table
@@ -82,37 +81,31 @@ def replay_ideal(traces: list[str], truth: MTA, depth: int) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tags", nargs="+", required=True)
-    parser.add_argument("--env", default="Letter-7x7")
-    parser.add_argument("--work", default="runs/online-experiment")
+    parser = online_runs.parser(__doc__)
     parser.add_argument("--episodes", type=int, default=16)
     parser.add_argument("--ratios", nargs="+", type=float, default=[2.0, 1.5, 1.25])
     parser.add_argument("--ideal", action="store_true", help="add the ideal rule's bound")
     parser.add_argument("--depth", type=int, default=3, help="the learner's max depth")
-    parser.add_argument("--alphabet", default="abcdefgh", help="the env's letters (Letter-7x7's)")
     args = parser.parse_args(argv)
     rules = [*args.ratios, *(["ideal"] if args.ideal else [])]
     totals = {r: {"runs": 0, "asked": 0, "wrong_settles": 0, "equivalent": 0} for r in rules}
-    for tag in args.tags:
-        pattern = os.path.join(args.work, tag, args.env, "proposed", "*", "seed*")
-        for run in sorted(glob.glob(pattern)):
-            with open(os.path.join(run, "results.json")) as f:
-                result = json.load(f)
-            truth = MTA.parse(result["constraint"], args.alphabet)
-            with open(os.path.join(run, "labels.jsonl")) as f:
-                traces = [json.loads(line)["trace"] for line in f][: args.episodes]
-            for ratio in rules:
-                if ratio == "ideal":
-                    row = replay_ideal(traces, truth, args.depth)
-                else:
-                    row = replay(traces, truth, ratio, args.depth)
-                print(json.dumps({"tag": tag, "constraint": result["constraint"],
-                                  "seed": result["seed"], "ratio": ratio, **row}))  # fmt: skip
-                total = totals[ratio]
-                total["runs"] += 1
-                for key in ("asked", "wrong_settles", "equivalent"):
-                    total[key] += int(row[key])
+    for tag, run in online_runs.run_dirs(args):
+        with open(os.path.join(run, "results.json")) as f:
+            result = json.load(f)
+        truth = MTA.parse(result["constraint"], args.alphabet)
+        with open(os.path.join(run, "labels.jsonl")) as f:
+            traces = [json.loads(line)["trace"] for line in f][: args.episodes]
+        for ratio in rules:
+            if ratio == "ideal":
+                row = replay_ideal(traces, truth, args.depth)
+            else:
+                row = replay(traces, truth, ratio, args.depth)
+            print(json.dumps({"tag": tag, "constraint": result["constraint"],
+                              "seed": result["seed"], "ratio": ratio, **row}))  # fmt: skip
+            total = totals[ratio]
+            total["runs"] += 1
+            for key in ("asked", "wrong_settles", "equivalent"):
+                total[key] += int(row[key])
     for ratio, total in totals.items():
         runs = max(total["runs"], 1)
         print(json.dumps({"ratio": ratio, "runs": total["runs"],

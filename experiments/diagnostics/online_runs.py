@@ -1,0 +1,28 @@
+"""What the online-phase diagnostics share: their common flags, and the run dirs that
+``experiments/online.py`` makes (``WORK/TAG/ENV/proposed/<constraint>/seed<N>``)."""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+from collections.abc import Iterator
+
+
+def parser(doc: str) -> argparse.ArgumentParser:
+    """A parser described by ``doc``'s first line, with ``--tags``, ``--env``, ``--work`` and
+    ``--alphabet``."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--tags", nargs="+", required=True)
+    p.add_argument("--env", default="Letter-7x7")
+    p.add_argument("--work", default="runs/online-experiment")
+    p.add_argument("--alphabet", default="abcdefgh", help="the env's letters (Letter-7x7's)")
+    return p
+
+
+def run_dirs(args: argparse.Namespace) -> Iterator[tuple[str, str]]:
+    """``(tag, run dir)`` of every ``proposed`` run of ``args.tags``, in order."""
+    for tag in args.tags:
+        pattern = os.path.join(args.work, tag, args.env, "proposed", "*", "seed*")
+        for run in sorted(glob.glob(pattern)):
+            yield tag, run
