@@ -39,6 +39,7 @@ from tljax.agents.online_loop import run_online
 
 SHIELDS = {"Letter-7x7": "pretrained/letter-shield", "Maze-11x11": "pretrained/maze-shield"}
 HORIZON = {"Letter-7x7": 64, "Maze-11x11": 128}
+OPTIONAL = ("audit", "audit_schedule", "committee_quorum")  # OnlineConfig's default when unset
 # Constraints of 1-3 paths of 2-3 letters, fixed before any run (the Maze's 'f' is its reward).
 CONSTRAINTS = {
     "Letter-7x7": ["ab", "bcd", "ab | cd", "ae | bf | cg"],
@@ -70,12 +71,9 @@ def run_all(args) -> list[dict]:
                         env=args.env, method=method, seed=seed, episodes=args.episodes,
                         max_episode_steps=HORIZON[args.env], label_noise=args.label_noise,
                         query=args.query, refit_every=args.refit_every,
-                        **({} if args.audit is None else {"audit": args.audit}),
-                        **({} if args.audit_schedule is None
-                           else {"audit_schedule": args.audit_schedule}),
-                        **({} if args.committee_quorum is None
-                           else {"committee_quorum": args.committee_quorum}),
                         learn_implied=args.learn_implied, learner=args.learner,
+                        **{name: getattr(args, name) for name in OPTIONAL
+                           if getattr(args, name) is not None},
                     )  # fmt: skip
                     result = run_online(
                         config, SHIELDS[args.env], constraint, out, progress=False,

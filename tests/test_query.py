@@ -293,6 +293,7 @@ def test_the_harmonic_schedule_thins_audits_while_they_agree_and_resets_at_a_con
     tmp_path,
 ):
     from tljax.agents.online_labels import audit_draw, audit_share
+    from tljax.agents.online_loop import HostState
     from tljax.feedback import Episode
 
     labeller, host, writer = occam_labeller(tmp_path, audit=1.0, schedule="harmonic")
@@ -308,7 +309,7 @@ def test_the_harmonic_schedule_thins_audits_while_they_agree_and_resets_at_a_con
     assert (host.audited, host.contradicted, host.audits_agreed) == (2, 1, 0)
     assert audit_share(config, host) == 1.0 and host.distrust == config.refit_every
     fixed = config.replace(audit_schedule="fixed", audit=0.3)
-    assert audit_share(fixed, host.__class__(audits_agreed=5)) == 0.3  # fixed ignores k
+    assert audit_share(fixed, HostState(audits_agreed=5)) == 0.3  # fixed ignores k
     writer.close()
 
 

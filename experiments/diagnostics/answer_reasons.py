@@ -38,17 +38,7 @@ import online_runs  # beside this script
 from tljax.agents import checkpoint
 from tljax.agents.online_labels import audit_draw, audit_share
 from tljax.feedback import SETTLED, VersionSpace
-from tljax.learn.features import prefix_table
 from tljax.logic import MTA, equivalent
-
-
-def cheapest_equivalent(space: VersionSpace, truth: MTA, depth: int) -> bool:
-    """Whether the cheapest MTA consistent with ``space``'s answers is equivalent to ``truth``."""
-    columns, cost = space.optimum()
-    if not (np.isfinite(cost) and len(columns)):
-        return False
-    paths = prefix_table(len(truth.alphabet), depth).strings(truth.alphabet, np.asarray(columns))
-    return equivalent(MTA.from_paths(paths, truth.alphabet, max_paths=len(paths)), truth)[0]
 
 
 def reasons(run: str, alphabet: str, first_batch: int) -> tuple[dict, Counter, int | None]:
@@ -95,7 +85,8 @@ def reasons(run: str, alphabet: str, first_batch: int) -> tuple[dict, Counter, i
             counts[("first_batch_" if record["episode"] < first_batch else "") + why] += 1
         space.add(letters, bool(record["label"]))
         answers += 1
-        if cheapest_equivalent(space, truth, depth):
+        optimum = online_runs.cheapest(space, alphabet, depth)
+        if optimum is not None and equivalent(optimum, truth)[0]:
             ilp_equivalent = answers if ilp_equivalent is None else ilp_equivalent
         else:
             ilp_equivalent = None

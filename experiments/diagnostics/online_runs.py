@@ -1,5 +1,6 @@
-"""What the online-phase diagnostics share: their common flags, and the run dirs that
-``experiments/online.py`` makes (``WORK/TAG/ENV/proposed/<constraint>/seed<N>``)."""
+"""What the online-phase diagnostics share: their common flags, the run dirs that
+``experiments/online.py`` makes (``WORK/TAG/ENV/proposed/<constraint>/seed<N>``), and the
+cheapest MTA consistent with a version space's answers."""
 
 from __future__ import annotations
 
@@ -7,6 +8,12 @@ import argparse
 import glob
 import os
 from collections.abc import Iterator
+
+import numpy as np
+
+from tljax.feedback import VersionSpace
+from tljax.learn.features import prefix_table
+from tljax.logic import MTA
 
 
 def parser(doc: str) -> argparse.ArgumentParser:
@@ -26,3 +33,12 @@ def run_dirs(args: argparse.Namespace) -> Iterator[tuple[str, str]]:
         pattern = os.path.join(args.work, tag, args.env, "proposed", "*", "seed*")
         for run in sorted(glob.glob(pattern)):
             yield tag, run
+
+
+def cheapest(space: VersionSpace, alphabet: str, depth: int) -> MTA | None:
+    """The cheapest MTA consistent with ``space``'s answers (None: no path, or none consistent)."""
+    columns, cost = space.optimum()
+    if not (np.isfinite(cost) and len(columns)):
+        return None
+    paths = prefix_table(len(alphabet), depth).strings(alphabet, np.asarray(columns))
+    return MTA.from_paths(paths, alphabet, max_paths=len(paths))

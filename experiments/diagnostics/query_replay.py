@@ -28,17 +28,7 @@ import numpy as np
 import online_runs  # beside this script
 
 from tljax.feedback import VersionSpace
-from tljax.learn.features import prefix_table
 from tljax.logic import MTA, equivalent
-
-
-def cheapest(space: VersionSpace, alphabet: str, depth: int) -> MTA | None:
-    """The cheapest MTA consistent with ``space``'s answers (None: no path, or none consistent)."""
-    columns, cost = space.optimum()
-    if not (np.isfinite(cost) and len(columns)):
-        return None
-    paths = prefix_table(len(alphabet), depth).strings(alphabet, np.asarray(columns))
-    return MTA.from_paths(paths, alphabet, max_paths=len(paths))
 
 
 def summary(asked: int, wrong: int, learned: MTA | None, truth: MTA) -> dict:
@@ -61,7 +51,7 @@ def replay(traces: list[str], truth: MTA, ratio: float, depth: int) -> dict:
             asked += 1
         elif label != truth.satisfied_by(trace):
             wrong += 1
-    return summary(asked, wrong, cheapest(space, alphabet, depth), truth)
+    return summary(asked, wrong, online_runs.cheapest(space, alphabet, depth), truth)
 
 
 def replay_ideal(traces: list[str], truth: MTA, depth: int) -> dict:
@@ -76,7 +66,7 @@ def replay_ideal(traces: list[str], truth: MTA, depth: int) -> dict:
         if asked == 0 or guess != label:
             space.add(np.array([alphabet.index(c) for c in trace], np.int64), label)
             asked += 1
-            learned = cheapest(space, alphabet, depth)
+            learned = online_runs.cheapest(space, alphabet, depth)
     return summary(asked, 0, learned, truth)
 
 

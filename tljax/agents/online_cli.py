@@ -21,6 +21,12 @@ from tljax.agents.online_config import (
     OnlineConfig,
 )
 
+# Flags that only some query modes read: their config field, and those modes.
+MODE_FIELDS = {
+    "audit": BIASED_MODES, "audit_schedule": BIASED_MODES, "committee_size": ("committee",),
+    "committee_noise": ("committee",), "committee_quorum": ("committee",),
+}  # fmt: skip
+
 
 def _count(minimum: int):
     def parse(text: str) -> int:
@@ -127,18 +133,14 @@ def run(args: argparse.Namespace) -> int:
     )
     constraint = args.constraint or "ab | cd"
     out = args.out or os.path.join("runs", f"online-{args.method}")
-    for flag, value in (("--audit", args.audit), ("--audit-schedule", args.audit_schedule)):
-        if value is not None and args.query not in BIASED_MODES:
-            print(f"online: {flag} applies to --query occam or committee only, not {args.query}",
-                  file=sys.stderr)  # fmt: skip
-            return 2
-    committee = {name: value for name, value in (("committee_size", args.committee_size),
-                                                 ("committee_noise", args.committee_noise),
-                                                 ("committee_quorum", args.committee_quorum))
-                 if value is not None}  # fmt: skip
-    if committee and args.query != "committee":
-        flags = ", ".join("--" + name.replace("_", "-") for name in committee)
-        print(f"online: {flags} applies to --query committee only, not {args.query}",
+    overrides = {name: getattr(args, name) for name in MODE_FIELDS
+                 if getattr(args, name) is not None}  # fmt: skip
+    misplaced = [name for name in overrides if args.query not in MODE_FIELDS[name]]
+    if misplaced:
+        modes = MODE_FIELDS[misplaced[0]]
+        flags = ", ".join("--" + name.replace("_", "-") for name in misplaced
+                          if MODE_FIELDS[name] == modes)  # fmt: skip
+        print(f"online: {flags} applies to --query {' or '.join(modes)} only, not {args.query}",
               file=sys.stderr)  # fmt: skip
         return 2
     try:
@@ -152,10 +154,7 @@ def run(args: argparse.Namespace) -> int:
             learner_max_depth=args.learner_max_depth, label_noise=args.label_noise,
             max_labels_per_refit=args.max_labels_per_refit, query=args.query,
             label_budget=args.label_budget, learn_implied=args.learn_implied,
-            **({} if args.audit is None else {"audit": args.audit}),
-            **({} if args.audit_schedule is None else {"audit_schedule": args.audit_schedule}),
-            **committee,
-            chunk_iterations=args.chunk_iterations,
+            chunk_iterations=args.chunk_iterations, **overrides,
         )  # fmt: skip
         results = run_online(
             config, shield, constraint, out, oracle=args.oracle, resume=args.resume,

@@ -144,6 +144,26 @@ class Labeller:
         self.writer.append(record)
         return record
 
+    def _biased(self, episode: Episode, letters: np.ndarray, host: HostState,
+                phi_hat: MTA | None) -> tuple[bool | None, bool | None]:
+        """``(settled, audit)`` for an episode the exact tests leave open, under occam or the
+        committee: the label they settle it with (None: ask), and the label they would have
+        given an episode audited instead (None: not audited)."""
+        config = self.config
+        if host.distrust > 0:
+            host.distrust -= 1
+            return None, None
+        biased = {"occam": self.space.occam_settled,
+                  "committee": self.space.committee_settled}[config.query]  # fmt: skip
+        settled = biased(letters)
+        if settled is None or (config.query == "committee" and phi_hat is not None
+                               and phi_hat.paths
+                               and phi_hat.satisfied_by(episode.trace) != settled):  # fmt: skip
+            return None, None
+        if audit_draw(config.seed, episode.episode) < audit_share(config, host):
+            return None, settled
+        return settled, None
+
     def label(self, episode: Episode, host: HostState, may_ask: bool,
               phi_hat: MTA | None = None) -> tuple[bool, str]:
         """Labels one finished episode; returns ``(asked, label text)`` for the log, where the
@@ -163,20 +183,7 @@ class Labeller:
             settled = self.space.settled(letters)
             implied = settled is not None
             if settled is None and config.query in BIASED_MODES:
-                if host.distrust > 0:
-                    host.distrust -= 1
-                else:
-                    biased = {"occam": self.space.occam_settled,
-                              "committee": self.space.committee_settled}[config.query]
-                    settled = biased(letters)
-                    if (settled is not None and config.query == "committee"
-                            and phi_hat is not None and phi_hat.paths
-                            and phi_hat.satisfied_by(episode.trace) != settled):  # fmt: skip
-                        settled = None
-                    if settled is not None and audit_draw(config.seed, episode.episode) < (
-                        audit_share(config, host)
-                    ):
-                        audit, settled = settled, None
+                settled, audit = self._biased(episode, letters, host, phi_hat)
             if settled is not None:
                 self._record(LabelRecord(episode.episode, episode.trace, settled, SETTLED))
                 host.settled += 1
