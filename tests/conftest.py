@@ -28,8 +28,8 @@ so results do not depend on it. A fresh clone starts with it empty. Every progra
 not only those that took over a second to compile (JAX's default): the many small ones are
 compiled again by the other worker and by the subprocess tests otherwise. From a fresh clone
 that took the default suite's tests from 406 s and 394 s to 353 s and 354 s (2026-12-20, 2
-cores, quiet, two runs each way, interleaved), with about 2000 cache entries (57 MB) against 65
-(38 MB).
+cores, quiet, two runs each way, interleaved; two later fresh clones took 373 s and 391 s),
+with about 2000 cache entries (57 MB) against 65 (38 MB).
 
 The fixtures below are the tiny pre-training run (``shield_tiny.TINY``) that
 test_shield_train.py, test_shield_branch.py and test_shield_warm_start.py share, built once per
