@@ -67,7 +67,7 @@ def _leaves(state) -> list[np.ndarray]:
     return [np.asarray(x) for x in jax.tree.leaves(jax.tree.map(data, state))]
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_two_devices_train_as_one_and_resume(tmp_path):
     """The envs, replay, keys and counters end equal bit for bit, and so do the log's scores,
     levels and counts and the final scores; the networks, the optimiser and the log's loss and

@@ -149,7 +149,7 @@ def committee_runs(tmp_path_factory):
     return whole_and_resumed(tmp_path_factory.mktemp("committee"), config)
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_resume_keeps_the_committee_state(committee_runs):
     """The vote, the audits (their harmonic schedule), phi_hat's vote and the implied labels
     all resume exactly."""

@@ -16,7 +16,7 @@ from tljax.agents import checkpoint
 from tljax.agents.pretrain import make_train
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_branch_init_from(trained, tmp_path):
     """``init_from`` carries the whole train state over: with the same config the branch ends
     where the unbroken run does; a changed field is recorded; a shape change is refused."""
@@ -60,7 +60,7 @@ def test_branch_init_from(trained, tmp_path):
     assert not (tmp_path / "bigger").exists() and not (tmp_path / "none").exists()
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_weight_average_tracks_the_online_params_and_changes_nothing_else(trainer, trained):
     """``ema_tau``: the average follows ``ema <- tau * params + (1 - tau) * ema`` after every
     update, is scored in-loop on the evaluation's own episodes, and leaves training as it was."""
@@ -172,7 +172,7 @@ def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, capsys):
     chex.assert_trees_all_close(soup, expected, rtol=1e-6)
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
     """``mixed_learning_rate`` changes nothing before the mixed phase (bit for bit) and, in it,
     scales one Adam step by ``mixed_learning_rate / learning_rate`` (Adam's moments unchanged)."""
@@ -201,7 +201,7 @@ def test_mixed_learning_rate_scales_only_mixed_phase_steps(trainer, trained):
         chex.assert_trees_all_close(delta_slow, expected, atol=1e-6)
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_mixed_learning_rate_steps_equal_a_branch(trained):
     """A step ``(i, r)`` of ``mixed_learning_rate_steps`` gives bit for bit the branch that
     switches ``mixed_learning_rate`` to ``r`` at iteration ``i``, and it changes the run."""

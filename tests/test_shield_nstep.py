@@ -77,7 +77,7 @@ def rebuilt_rows(one_step_state, n, num_envs, horizon):
     return out
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [3])
 def test_n_step_replay_matches_transitions_rebuilt_from_one_step_run(n):
     one = run(SAME_PATHS)

@@ -99,7 +99,7 @@ def test_a_state_exported_without_its_replay_carries_a_run_on(trained, tmp_path)
     assert all(jax.tree.leaves(moved))
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_init_params_warm_starts_a_fresh_run_from_a_shield(trained, tmp_path):
     """``init_params`` starts a fresh run of its config (iteration 0, empty replay, fresh
     optimiser, envs and keys of its seed) whose online, target and averaged networks are a saved

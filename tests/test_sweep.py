@@ -312,7 +312,7 @@ def _assert_matches_one_process(out: str, whole) -> None:
     assert [int(r["member"]) for r in _log_rows(out)] == [0, 1, 0, 1]
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_two_processes_match_one(whole, tmp_path):
     """A 2-process job (jax.distributed, gloo on CPU, members split across the processes,
     orbax checkpoints written by both) run to 100 iterations gives the one-process sweep's
@@ -349,7 +349,7 @@ def test_shipped_sweep_specs_parse():
         assert len(spec.members) >= 2, name
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_the_sweep_ends_once_every_member_reached_its_target(tmp_path):
     """With ``target_success``, the sweep stops after the chunk in which the last member first
     reaches it, read independently from the log (the members start in the mixed phase, where
