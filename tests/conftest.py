@@ -32,8 +32,9 @@ cores, quiet, two runs each way, interleaved; two later fresh clones took 373 s 
 with about 2000 cache entries (57 MB) against 65 (38 MB).
 
 The fixtures below are the tiny pre-training run (``shield_tiny.TINY``) that
-test_shield_train.py, test_shield_branch.py and test_shield_warm_start.py share, built once per
-module.
+test_shield_train.py, test_shield_branch.py, test_shield_warm_start.py and test_sweep.py share,
+built once per test process: the modules an xdist worker runs reuse one trace and one run
+(their states are immutable arrays, and the chunk is not donated).
 """
 
 import os
@@ -58,20 +59,20 @@ from shield_tiny import CHUNK, TINY  # noqa: E402
 from tljax.agents.pretrain import make_train  # noqa: E402
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def trainer():
-    """``make_train(TINY)``, once per test module that asks."""
+    """``make_train(TINY)``, once per test process (each xdist worker builds its own)."""
     return make_train(TINY)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def chunk(trainer):
     """The jitted chunk of ``CHUNK`` iterations; it fails a test that traces it twice."""
-    chex.clear_trace_counter()  # the count is per function: start it for this module's chunk
+    chex.clear_trace_counter()  # the count is per function: start it for this chunk
     return jax.jit(chex.assert_max_traces(trainer.make_chunk(CHUNK), n=1))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def trained(trainer, chunk):
     """States after each chunk and the stacked metrics of an uninterrupted 400-iteration run."""
     state = jax.jit(trainer.init)(jax.random.key(0))

@@ -1,6 +1,6 @@
 """Sweeps (``python -m tljax sweep``): the spec and its refusals, members equal to their single
-runs, no retrace, the layout pools, the host loop's outputs and exact resume, and the members
-split over two forced CPU devices."""
+runs, the layout pools, the host loop's outputs and exact resume (its chunk compiled once, ahead
+of time, so it cannot retrace), and the members split over two forced CPU devices."""
 
 import csv
 import json
@@ -85,36 +85,28 @@ def test_a_swept_field_set_by_a_flag_is_refused():
         parse_spec({"base": TINY.to_dict(), "grid": {"seed": [0, 1]}}, {"seed": 3})
 
 
-@pytest.fixture(scope="module")
-def swept():
-    """The 2-member sweep of SPEC after two chunks, stepped by a chunk that may trace once."""
-    spec = parse_spec(SPEC)
-    parts = sweep.prepare(spec)
-    state, pools = parts.init(), parts.pools
-    chex.clear_trace_counter()
-    chunk = jax.jit(
-        chex.assert_max_traces(sweep.make_sweep_chunk(parts.setup, CHUNK, parts.pool_axes), n=1)
-    )
-    for _ in range(2):
-        state, metrics = chunk(state, pools, jnp.int32(CHUNK))
-    return spec, state, metrics
-
-
 @pytest.mark.heavy
-def test_members_follow_their_single_runs(swept, trained):
-    """Each member of a vmapped sweep follows the single run of its own config: member 0 is
-    TINY's run (the ``trained`` fixture), member 1 a run of another seed, rate and discount.
-    Equal keys, counters, levels and evaluation scores; parameters to float rounding (a swept
-    value is an f32 array where the single run folds a Python float into the program)."""
-    spec, state, metrics = swept
+def test_members_follow_their_single_runs(whole, trained):
+    """Each member of the vmapped sweep (``whole``, restored from its checkpoint after two
+    chunks) follows the single run of its own config: member 0 is TINY's run (the ``trained``
+    fixture), member 1 a run of another seed, rate and discount. Equal keys, counters, levels
+    and evaluation scores; parameters to float rounding (a swept value is an f32 array where
+    the single run folds a Python float into the program)."""
+    _, out = whole
+    spec = _spec_with(2 * CHUNK)
+    parts = sweep.prepare(spec)
+    template = jax.eval_shape(parts.init_fn(), parts.values, parts.pools)
+    state = checkpoint.restore_state(os.path.join(out, "checkpoints"), template, 2 * CHUNK)
     other = make_train(spec.configs[1])
     single = jax.jit(other.init)(jax.random.key(1))
     single_chunk = jax.jit(other.make_chunk(CHUNK))
     for _ in range(2):
         single, single_metrics = single_chunk(single, jnp.int32(CHUNK))
-    chex.assert_shape(metrics.loss, (CHUNK, 2))
-    states, _ = trained
-    for i, reference, ref_eval in ((0, states[2], None), (1, single, single_metrics)):
+    states, metrics = trained
+    evals = (metrics.eval_success[CHUNK : 2 * CHUNK], single_metrics.eval_success)
+    rows = [row for row in _log_rows(out) if int(row["iteration"]) == 2 * CHUNK]
+    assert [int(row["member"]) for row in rows] == [0, 1]
+    for i, reference in enumerate((states[2], single)):
         got = jax.tree.map(lambda x, i=i: x[i], state.train)
         chex.assert_trees_all_equal(
             jax.random.key_data(got.key), jax.random.key_data(reference.key)
@@ -124,11 +116,9 @@ def test_members_follow_their_single_runs(swept, trained):
         assert int(got.level) == int(reference.level)
         chex.assert_trees_all_equal(got.replay.size, reference.replay.size)
         chex.assert_trees_all_close(got.params, reference.params, rtol=1e-4, atol=1e-5)
-        if ref_eval is not None:
-            np.testing.assert_allclose(
-                np.asarray(metrics.eval_success[:, i]), np.asarray(ref_eval.eval_success),
-                atol=1e-6,
-            )  # fmt: skip
+        scores = np.asarray(evals[i])
+        assert (scores >= 0).sum() == 1  # one evaluation per chunk of 50 iterations
+        assert float(rows[i]["eval_success"]) == pytest.approx(scores[scores >= 0][0], abs=1e-6)
     # The members really differ (seed, rate): their parameters are not the same.
     kernel = state.train.params["params"]["head_out"]["kernel"]
     assert not np.allclose(kernel[0], kernel[1])
