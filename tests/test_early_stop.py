@@ -58,3 +58,4 @@ def test_the_early_stop_ends_a_run_when_the_target_is_reached_and_not_before(tmp
     again = pretrain(config.replace(target_success=target), str(tmp_path / "early"),
                      resume=True, progress=False, final_episodes=8)  # fmt: skip
     assert again["iterations"] == expected and again["stopped_early"]
+    assert again["compile_s"] == 0.0  # nothing left to train: the chunk is not compiled

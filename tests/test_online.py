@@ -495,16 +495,26 @@ def test_a_resumed_run_equals_an_uninterrupted_one(uninterrupted, agent, tmp_pat
     chex.assert_trees_all_equal(final_state(out_b, agent), final_state(out_a, agent))
 
 
+@pytest.fixture(scope="module")
+def stopped_at_24(tmp_path_factory):
+    """The out dir of the resume config, checkpointed after every chunk, stopped at 24
+    episodes (mid-chunk): each damage test copies it."""
+    out = tmp_path_factory.mktemp("online") / "stopped"
+    config = RESUME.replace(checkpoint_every=1, episodes=24)
+    run_online(config, LETTER_SHIELD, TRUTH, str(out), progress=False)
+    return out
+
+
 @pytest.mark.parametrize("damage", ["garbage-meta", "missing-state"])
 def test_resume_sets_a_damaged_newest_checkpoint_aside_and_continues_exactly(
-    uninterrupted, agent, tmp_path, capsys, damage
+    uninterrupted, agent, stopped_at_24, tmp_path, capsys, damage
 ):
     """A crash during a save leaves the newest checkpoint unreadable: --resume falls back to the
     one before, says which step it skipped, and still ends where an unbroken run ends."""
     out_a, results_a = uninterrupted
     out_b = tmp_path / "damaged"
+    shutil.copytree(stopped_at_24, out_b)
     config = RESUME.replace(checkpoint_every=1)
-    run_online(config.replace(episodes=24), LETTER_SHIELD, TRUTH, str(out_b), progress=False)
     ckpt = out_b / "checkpoints"
     newest = max(int(p.name) for p in ckpt.iterdir() if p.name.isdigit())
     if damage == "garbage-meta":

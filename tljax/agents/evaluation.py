@@ -135,7 +135,12 @@ def final_evaluation(
     levels = tuple(range(1, config.top_level + 1))
     key = jax.random.fold_in(jax.random.key(config.seed), FINAL_EVAL_KEY_SALT)
     success = evaluate_levels(trainer, params, key, levels, episodes)
-    single = evaluate_levels(trainer, params, key, levels, episodes, 1)
+    # Tasks of one path at most are the training range itself when it is one path wide: the
+    # same program on the same key, so its scores are not computed twice.
+    single = (
+        success if config.max_num_paths == 1
+        else evaluate_levels(trainer, params, key, levels, episodes, 1)
+    )  # fmt: skip
     return {
         "success_per_level": {str(lv): round(s, 4) for lv, s in success.items()},
         "success_per_level_single_path": {str(lv): round(s, 4) for lv, s in single.items()},

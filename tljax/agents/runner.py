@@ -201,19 +201,21 @@ def pretrain(
     k = config.chunk_iterations
     updates_from = jnp.int32(origin.get("init_from", {}).get("refill_until", 0))
     state, sharded, traced_under = data_parallel(state, mesh)
-    t0 = time.perf_counter()
-    with traced_under:  # an update splits its batch over the mesh (split_batch)
-        chunk = (
-            jax.jit(trainer.make_chunk(k), donate_argnums=0, **sharded)
-            .lower(state, jnp.int32(k), updates_from)
-            .compile()
-        )
-    compile_s = time.perf_counter() - t0
     total = config.total_iterations
     scores = []  # what the early stop judges, from the log so that a resume judges the same
     if not new_log:
         with open(log_path, newline="") as f:
             scores = target_scores(list(csv.DictReader(f)), config)
+    stopped_early = target_reached(scores, config)
+    t0 = time.perf_counter()
+    if int(state.iteration) < total and not stopped_early:  # else a resume has nothing to train
+        with traced_under:  # an update splits its batch over the mesh (split_batch)
+            chunk = (
+                jax.jit(trainer.make_chunk(k), donate_argnums=0, **sharded)
+                .lower(state, jnp.int32(k), updates_from)
+                .compile()
+            )
+    compile_s = time.perf_counter() - t0
     start = time.perf_counter()
     # The bar shows the budget in force: seconds when a wall-clock budget is set (the iteration
     # count then goes in the postfix), iterations otherwise.
@@ -223,7 +225,6 @@ def pretrain(
         initial=0 if timed else int(state.iteration), disable=not progress,
         unit="s" if timed else "it", dynamic_ncols=True,
     )  # fmt: skip
-    stopped_early = target_reached(scores, config)
     with open(log_path, "w" if new_log else "a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         if new_log:
