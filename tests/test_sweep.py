@@ -1,6 +1,6 @@
 """Sweeps (``python -m tljax sweep``): the spec and its refusals, members equal to their single
-runs, the layout pools, the host loop's outputs and exact resume (its chunk compiled once, ahead
-of time, so it cannot retrace), and the members split over two forced CPU devices."""
+runs, no retrace across chunks, the layout pools, the host loop's outputs and exact resume, and
+the members split over two forced CPU devices."""
 
 import csv
 import json
@@ -407,8 +407,8 @@ def test_any_spec_parses_or_is_a_value_error(spec):
 
 
 def test_every_sweepable_field_traces():
-    """All of SWEEPABLE swept at once (two members) run through init and a chunk, and each
-    member keeps its own values."""
+    """All of SWEEPABLE swept at once (two members) run through init and two chunks (traced
+    once), and each member keeps its own values."""
     values = {
         "seed": [0, 1], "learning_rate": [1e-3, 2e-3], "mixed_learning_rate": [1e-4, 2e-4],
         "max_grad_norm": [1.0, 5.0], "gamma": [0.9, 0.95], "target_tau": [0.01, 0.05],
@@ -421,8 +421,12 @@ def test_every_sweepable_field_traces():
     base = {**TINY.to_dict(), "loss": "huber", "ema_tau": 0.01, "mixed_learning_rate": 1e-4,
             "learning_starts": 8}  # fmt: skip
     parts = sweep.prepare(parse_spec({"base": base, "zip": values}))
-    chunk = jax.jit(sweep.make_sweep_chunk(parts.setup, 10, parts.pool_axes))
+    chex.clear_trace_counter()
+    chunk = jax.jit(
+        chex.assert_max_traces(sweep.make_sweep_chunk(parts.setup, 10, parts.pool_axes), n=1)
+    )
     state, metrics = chunk(parts.init(), parts.pools, jnp.int32(10))
+    state, _ = chunk(state, parts.pools, jnp.int32(10))  # no retrace across chunks
     chex.assert_tree_all_finite(state.train.params)
     chex.assert_tree_all_finite(state.train.ema_params)
     assert int(state.train.updates[0]) > 0
