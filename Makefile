@@ -24,7 +24,7 @@ $(STAMP_BENCH): $(STAMP_EXP)
 
 # Most of the suite's time is XLA compiling, which keeps about one core busy: two workers
 # (pytest-xdist), each taking whole files, so that a module's fixtures are built once.
-# --durations: the slowest tests in every log, to watch the default run (5.5-8.5 min on 2 cores).
+# --durations: the slowest tests in every log, to watch the default run (5.5-9 min on 2 cores).
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
