@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from online_small import LETTER_INNER
 
 from tljax.__main__ import main
 from tljax.agents import checkpoint
@@ -38,12 +39,8 @@ MAZE_SHIELD = str(REPO / "pretrained" / "maze-shield")
 LETTERS = "abcdefgh"  # Letter-7x7's alphabet
 DEPTH = 5  # the committed shields' max_depth
 TRUTH = "ab | cd"
-# One small config for every Letter run. Episodes never terminate on Letter, so all 16 end
-# together at the 64-step limit, every 4 chunks; epsilon decays over 4 such batches.
-LETTER = OnlineConfig(
-    num_envs=16, chunk_iterations=16, max_episode_steps=64, buffer_capacity=4096,
-    epsilon_decay_iterations=256, refit_every=32, episodes=32,
-)  # fmt: skip
+# One small config for every Letter run (online_small.LETTER_INNER).
+LETTER = OnlineConfig(**LETTER_INNER, refit_every=32, episodes=32)
 
 
 def untimed(results: dict) -> dict:

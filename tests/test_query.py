@@ -7,6 +7,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from online_small import LETTER_INNER
 
 from tljax.agents.online_config import OnlineConfig
 from tljax.agents.online_loop import run_online
@@ -111,16 +112,10 @@ def assert_resumed_like_whole(base, whole: dict, resumed: dict) -> None:
         assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
 
 
-# The inner loop of test_online.py's Letter runs (the same shield, truth and seed): the query
-# fields steer only the host, so the compiled chunk is one program for both files.
-INNER = dict(num_envs=16, chunk_iterations=16, max_episode_steps=64, buffer_capacity=4096,
-             epsilon_decay_iterations=256)  # fmt: skip
-
-
 @pytest.fixture(scope="module")
 def uncertain_runs(tmp_path_factory):
     config = OnlineConfig(
-        **INNER, episodes=96, refit_every=16, query="uncertain", label_budget=40,
+        **LETTER_INNER, episodes=96, refit_every=16, query="uncertain", label_budget=40,
         checkpoint_every=1,
     )  # fmt: skip
     return whole_and_resumed(tmp_path_factory.mktemp("query"), config)

@@ -95,8 +95,7 @@ def test_members_follow_their_single_runs(whole, trained):
     _, out = whole
     spec = _spec_with(2 * CHUNK)
     parts = sweep.prepare(spec)
-    template = jax.eval_shape(parts.init_fn(), parts.values, parts.pools)
-    state = checkpoint.restore_state(os.path.join(out, "checkpoints"), template, 2 * CHUNK)
+    state = checkpoint.restore_state(os.path.join(out, "checkpoints"), parts.template(), 2 * CHUNK)
     other = make_train(spec.configs[1])
     single = jax.jit(other.init)(jax.random.key(1))
     single_chunk = jax.jit(other.make_chunk(CHUNK))

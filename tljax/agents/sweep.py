@@ -150,6 +150,11 @@ class SweepSetup(NamedTuple):
         """The members' fresh states."""
         return self.init_fn()(self.values, self.pools)
 
+    def template(self) -> SweepState:
+        """The shapes of the members' states (``jax.ShapeDtypeStruct`` leaves), what
+        :func:`tljax.agents.checkpoint.restore_state` takes; nothing is computed."""
+        return jax.eval_shape(self.init_fn(), self.values, self.pools)
+
 
 def prepare(spec: SweepSpec) -> SweepSetup:
     """The :class:`SweepSetup` of a parsed spec."""

@@ -112,7 +112,7 @@ def run_sweep(
     setup, pools, pool_axes = parts.setup, parts.pools, parts.pool_axes
     resuming = resume and saved is not None
     if resuming:
-        template = jax.eval_shape(parts.init_fn(), parts.values, pools)
+        template = parts.template()
         sharding = None if mesh is None else sweep.member_sharding(mesh)
 
         def restore(step: int):
