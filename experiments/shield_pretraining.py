@@ -2,9 +2,10 @@
 
 For every env and variant (``none`` = proposed jraph GNN + HER, ``gcn`` = a different GNN
 structure (GCN), ``noher`` = no temporal-logic HER, ``lstm`` = LSTM path encoder) and seed, trains
-with the default config of that env for ``--iterations`` iterations or ``--minutes`` each,
-whichever comes first, and records after every chunk: env steps, wall time, curriculum level and
-the latest in-loop evaluation success (greedy, fresh layouts, fresh tasks of the current level).
+with the default config of that env (less its weight average, as in the paper) for
+``--iterations`` iterations or ``--minutes`` each, whichever comes first, and records after every
+chunk: env steps, wall time, curriculum level and the latest in-loop evaluation success (greedy,
+fresh layouts, fresh tasks of the current level).
 Each run ends with a success-per-level evaluation. Writes ``curves.csv``, ``final.json`` and
 ``shield_pretraining.png`` (curriculum level and evaluation success vs env steps) to ``--out``.
 
@@ -47,6 +48,7 @@ def run_variant(
     config = with_ablation(default_config(env), variant).replace(
         chunk_iterations=chunk, total_iterations=iterations, minutes=minutes,
         target_success=None,  # the curves run to the budget
+        ema_tau=None,  # the trained params are scored, as in the paper (no weight average)
     )  # fmt: skip
     spec = parse_spec({"base": config.to_dict(), "grid": {"seed": seeds}})
     sweep_dir = os.path.join(out, "runs", env, variant)

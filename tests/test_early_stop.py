@@ -25,6 +25,23 @@ def test_target_scores_are_the_top_level_mixed_phase_evaluations():
     assert not target_reached([0.9, 0.9], config.replace(target_success=None))
 
 
+def test_with_a_weight_average_the_early_stop_judges_the_average_it_exports():
+    from shield_tiny import TINY
+
+    from tljax.agents.runner import target_scores
+
+    rows = [
+        {"level": 3, "eval_level": 2, "eval_success": 0.4, "ema_eval_success": 0.6},
+        {"level": 3, "eval_level": 2, "eval_success": 0.5, "ema_eval_success": "0.8"},
+        {"level": 2, "eval_level": 2, "eval_success": 0.9, "ema_eval_success": 0.9},  # not mixed
+    ]
+    plain = TINY.replace(top_level=2, target_success=0.5)
+    assert target_scores(rows, plain) == [0.4, 0.5]
+    for promote_on in ("online", "ema"):  # whichever params promote the curriculum
+        config = plain.replace(ema_tau=1e-3, promote_on=promote_on)
+        assert target_scores(rows, config) == [0.6, 0.8]
+
+
 @pytest.mark.heavy
 def test_the_early_stop_ends_a_run_when_the_target_is_reached_and_not_before(tmp_path):
     import csv

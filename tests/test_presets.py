@@ -26,7 +26,7 @@ def differing(config: PretrainConfig, saved: dict, ignore=()) -> dict:
 
 
 def test_every_preset_is_a_complete_valid_config():
-    assert set(preset_names()) >= {"letter", "maze", "maze-log-ema"}
+    assert set(preset_names()) >= {"letter", "letter-no-ema", "maze", "maze-log-ema"}
     for name in preset_names():
         config, description = read_preset(name)
         assert isinstance(config, PretrainConfig) and len(description) > 40
@@ -39,7 +39,7 @@ def test_the_committed_shields_configs_are_presets():
     """Each committed shield's saved config is a preset's, host-only fields (budgets, the early
     stop) aside, and the seed for the Maze shield (a preset runs any seed)."""
     for shield, preset, ignore in (
-        ("letter-shield", "letter", ()),
+        ("letter-shield", "letter-no-ema", ()),
         ("maze-shield", "maze-log-ema", ("seed",)),
     ):
         _, meta = checkpoint.restore_params(f"pretrained/{shield}/checkpoints")

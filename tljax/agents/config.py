@@ -106,7 +106,8 @@ class PretrainConfig:
     minutes: float | None = 27.0  # + compile and final evaluation: about 30 min in all
     # Early stop: once the mean of the last target_window logged in-loop evaluations at the top
     # level in the mixed phase reaches target_success, training ends (the final evaluation then
-    # confirms it or not). None: train for the whole budget.
+    # confirms it or not). The evaluations are of the exported shield: the weight average's when
+    # ema_tau is set. None: train for the whole budget.
     target_success: float | None = None
     target_window: int = 4
 

@@ -74,13 +74,14 @@ def chunk_row(metrics, state, wall: float, chunk_wall: float, config: PretrainCo
 
 def target_scores(rows: list[dict], config: PretrainConfig) -> list[float]:
     """The logged in-loop evaluations the early stop judges: those at the top level in the mixed
-    phase (the average's when it promotes the curriculum), in log order.
+    phase of the params the run exports as its shield (the weight average's when ``ema_tau`` is
+    set, whichever params promote the curriculum), in log order.
 
     Args:
         rows: ``log.csv`` rows (strings or numbers), one per chunk.
         config: the run's config.
     """
-    column = "ema_eval_success" if config.promote_on == "ema" else "eval_success"
+    column = "ema_eval_success" if config.ema_tau is not None else "eval_success"
     mixed = config.top_level + (1 if config.mixed_phase else 0)
     return [
         float(row[column]) for row in rows
