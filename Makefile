@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_EXP := $(VENV)/.installed-experiments
 STAMP_BENCH := $(VENV)/.installed-bench
 
-.PHONY: test test-quick test-slow pretrain sweep online bench lint browser-deps experiments experiments-automata experiments-online clean
+.PHONY: test test-slow test-all pretrain sweep online bench lint browser-deps experiments experiments-automata experiments-online clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,18 +24,19 @@ $(STAMP_BENCH): $(STAMP_EXP)
 
 # Most of the suite's time is XLA compiling, which keeps about one core busy: two workers
 # (pytest-xdist), each taking whole files, so that a module's fixtures are built once.
-# --durations: the slowest tests in every log, to watch the default run (5.5-9 min on 2 cores).
+# --durations: the slowest tests in every log, to watch the default run.
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
-# The default run without its heaviest tests (marked "heavy"), for a quick loop while working;
-# CI and a change's last check run `make test`.
-test-quick: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not heavy" --durations=10
-
+# The tests marked "slow", kept out of the default run: its longest end-to-end runs (exact
+# resume of sweeps and runs, several devices and processes, kills mid-run, the early stop, ...).
+# CI runs them after `make test`.
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m slow --durations=15
+
+# Both, as CI runs them (.ci/run).
+test-all: test test-slow
 
 pretrain: $(STAMP)
 	$(PY) -m tljax pretrain $(ARGS)

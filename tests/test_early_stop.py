@@ -42,7 +42,7 @@ def test_with_a_weight_average_the_early_stop_judges_the_average_it_exports():
         assert target_scores(rows, config) == [0.6, 0.8]
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_the_early_stop_ends_a_run_when_the_target_is_reached_and_not_before(tmp_path):
     import csv
 

@@ -44,7 +44,7 @@ def test_masked_equals_select_on_fresh_layouts(name):
     assert done.sum() >= 4 * 150 and done.sum(axis=1).max() > 128
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_masked_equals_select_with_a_task_and_maze_terminations():
     base, _ = make("Maze-11x11")
     env = TaskWrapper(base, mode="online", max_paths=4, max_depth=3)
@@ -56,7 +56,7 @@ def test_masked_equals_select_with_a_task_and_maze_terminations():
     chex.assert_trees_all_equal(masked, selected)
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_nested_vmap_and_batched_params_equal_select():
     base, params = make("Letter-7x7")
     # Two "members" with different episode lengths, each over 8 envs: params batched outside.

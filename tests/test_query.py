@@ -121,7 +121,6 @@ def uncertain_runs(tmp_path_factory):
     return whole_and_resumed(tmp_path_factory.mktemp("query"), config)
 
 
-@pytest.mark.heavy
 def test_the_budget_is_never_exceeded_and_the_file_says_which_episodes_were_settled(
     uncertain_runs,
 ):

@@ -123,7 +123,7 @@ def test_the_curriculum_can_be_promoted_on_the_weight_average(trained):
         TINY.replace(ema_tau=0.1, promote_on="average")
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_branch_starting_a_weight_average_exports_it(trained, tmp_path, capsys):
     """A branch that sets ``ema_tau`` starts the average at the source's online params; its
     checkpoints' params item and final figures are the average's, the online ones beside."""

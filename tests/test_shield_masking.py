@@ -72,7 +72,7 @@ def trainer():
     return make_train(SMALL)
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
 def test_masked_policy_always_moves(trainer, epsilon):
     env, params = tljax.envs.make("Maze-11x11", max_steps=SMALL.max_episode_steps)

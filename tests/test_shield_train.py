@@ -16,7 +16,6 @@ from tljax.agents import checkpoint
 from tljax.agents.config import PretrainConfig, with_ablation
 
 
-@pytest.mark.heavy
 def test_learning_signal_and_finite_params(trained):
     states, metrics = trained
     final = states[-1]
@@ -46,7 +45,7 @@ def test_chunk_size_invariance(trainer, chunk, trained):
     chex.assert_trees_all_equal(state.replay, states[4].replay)
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_seeds_under_vmap_match_single_seed_runs(trainer, chunk, trained):
     """A vmapped stack of seeds 0 and 1 follows each seed's own single-seed run, with real
     conditionals (evaluation runs only every eval_every iterations)."""

@@ -22,7 +22,7 @@ def _bytes(directory) -> int:
     return sum(f.stat().st_size for f in directory.rglob("*") if f.is_file())
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_a_state_exported_without_its_replay_carries_a_run_on(trained, tmp_path):
     """``export_state`` writes a run's newest state but for its replay; ``init_from`` on it
     restores the rest, refills an empty replay for ``buffer_capacity / num_envs`` iterations

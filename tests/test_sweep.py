@@ -85,7 +85,7 @@ def test_a_swept_field_set_by_a_flag_is_refused():
         parse_spec({"base": TINY.to_dict(), "grid": {"seed": [0, 1]}}, {"seed": 3})
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_members_follow_their_single_runs(whole, trained):
     """Each member of the vmapped sweep (``whole``, restored from its checkpoint after two
     chunks) follows the single run of its own config: member 0 is TINY's run (the ``trained``
@@ -155,7 +155,7 @@ def whole(tmp_path_factory):
     return run_sweep(_spec_with(2 * CHUNK), out, progress=False, final_episodes=32), out
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_sweep_outputs_and_exact_resume(whole, tmp_path):
     """One sweep of 100 iterations against 50 then ``--resume`` to 100: the same log, the same
     member shields bit for bit; every output is written and a member is a shield."""
@@ -250,7 +250,7 @@ run_sweep(spec, {out!r}, devices=2, progress=False, final_episodes=32)
 """
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 def test_two_forced_devices_match_one(whole, tmp_path):
     """The members split over two CPU devices (``shard_map``) train as on one: the same levels
     and final scores, parameters equal to float rounding (each device vectorises its half of
