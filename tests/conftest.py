@@ -19,8 +19,9 @@ run for well under a second. Two XLA flags make that compile cheaper:
 Set before any test module imports jax; an ``XLA_FLAGS`` already set by the caller is kept and
 extended (a flag it already names is left as it says).
 
-Many tests compile the same programs (``pretrain`` on ``TINY`` builds and compiles its chunk and
-its evaluation anew on every call), so the session also keeps JAX's persistent compilation cache
+Many tests compile the same programs (a ``pretrain`` or ``run_online`` call reuses an earlier
+call's trace only in the same process and for the same config, :mod:`tljax.agents.programs`),
+so the session also keeps JAX's persistent compilation cache
 in ``.pytest_cache/jax-compile`` (unless ``JAX_COMPILATION_CACHE_DIR`` says otherwise), shared by
 the xdist workers: a program compiled once is loaded, not compiled again, by the next call, the
 next test or the next run. A cache entry is keyed by the program, the flags and the jax version,

@@ -85,6 +85,7 @@ def test_an_error_that_is_not_damage_is_raised_not_skipped(tmp_path):
 def test_pretrain_resume_skips_a_damaged_newest_checkpoint_and_ends_where_it_would(
     tmp_path, capsys
 ):
+    from lowered import lowered
     from shield_tiny import CHUNK, TINY
 
     from tljax.agents.runner import pretrain
@@ -96,7 +97,9 @@ def test_pretrain_resume_skips_a_damaged_newest_checkpoint_and_ends_where_it_wou
     intact, _ = checkpoint.restore_params(str(ckpt))
     with open(ckpt / str(2 * CHUNK) / "meta" / "metadata", "w") as f:
         f.write("{")  # a crash while the last save was written
-    results = pretrain(config, str(out), resume=True, progress=False, final_episodes=8)
+    with lowered() as names:  # the same config in this process: its chunk is not lowered again
+        results = pretrain(config, str(out), resume=True, progress=False, final_episodes=8)
+    assert "jit(chunk)" not in names
     assert f"--resume skipped step {2 * CHUNK}" in capsys.readouterr().err
     assert results["iterations"] == 2 * CHUNK
     again, _ = checkpoint.restore_params(str(ckpt))

@@ -15,6 +15,12 @@ AUDIT_SCHEDULES = ("fixed", "harmonic")
 
 # Fields that only steer the host loop or the labelling: a resumed run may change them freely.
 ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
+# The outer loop's fields (labelling, refits, checkpoints): the inner loop never reads them.
+OUTER_LOOP_FIELDS = (
+    "episodes", "refit_every", "learner", "learner_max_depth", "label_noise",
+    "max_labels_per_refit", "query", "audit", "audit_schedule", "committee_size",
+    "committee_noise", "committee_quorum", "learn_implied", "label_budget", "checkpoint_every",
+)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,3 +183,9 @@ class OnlineConfig:
     def replace(self, **changes: Any) -> OnlineConfig:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
+
+    def inner_loop(self) -> OnlineConfig:
+        """This config with the fields of :data:`OUTER_LOOP_FIELDS` at their defaults: what the
+        inner loop (:func:`tljax.agents.online.make_online`, ``online_env``) is built from."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        return self.replace(**{name: defaults[name] for name in OUTER_LOOP_FIELDS})

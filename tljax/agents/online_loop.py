@@ -27,8 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tljax.agents import checkpoint
-from tljax.agents.online import make_online, online_env
+from tljax.agents import checkpoint, programs
 from tljax.agents.online_config import BIASED_MODES, ONLINE_HOST_FIELDS, OnlineConfig
 from tljax.agents.online_labels import PERSON_ORACLES, Labeller, make_oracle, parse_oracle
 from tljax.agents.online_refit import parse_constraint, refit
@@ -208,7 +207,7 @@ def run_online(
     from tqdm import tqdm
 
     kind, oracle_path = parse_oracle(oracle)
-    network, shield_params, shield_config = load_shield(shield_dir)
+    _, shield_params, shield_config = load_shield(shield_dir)
     if config.env != shield_config.env:
         raise ValueError(
             f"--shield {shield_dir!r} was trained on {shield_config.env!r}, not on {config.env!r}"
@@ -218,7 +217,7 @@ def run_online(
             f"config field 'learner_max_depth' ({config.learner_max_depth}) exceeds the shield's "
             f"max_depth ({shield_config.max_depth})"
         )
-    env, env_params = online_env(config, shield_config)
+    env, env_params = programs.online_world(config, shield_config)
     alphabet = ALPHABET[: int(env.num_letters)]
     truth = parse_constraint(
         constraint, alphabet, config.max_paths, shield_config.max_depth, env, env_params
@@ -258,13 +257,13 @@ def run_online(
         if diff:
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
 
-    truth_task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
-    agent = make_online(config, network, shield_config, truth_task, env, env_params)
+    # The same functions as an earlier run's of this inner loop in this process: traced once.
+    program = programs.online_program(config, shield_config, truth)
+    agent, chunk_fn = program.agent, program.chunk
     key = jax.random.key(config.seed)
     state_shapes = jax.eval_shape(agent.init, key)
-    # One jitted chunk for the shapes here and the compile below: when the state's types match
-    # these shapes (a fresh run), the compile reuses this trace.
-    chunk_fn = jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)
+    # When the state's types match these shapes (a fresh run), the compile below reuses the
+    # chunk's trace.
     ends_shapes = jax.eval_shape(chunk_fn, state_shapes, shield_params)[1]
     template = {"state": state_shapes, "ends": ends_shapes}
     ends = None  # the last chunk's report (numpy), whose first host.chunk_done are processed
@@ -280,7 +279,7 @@ def run_online(
         rows, _ = _read_log(log_path, host.episodes)
     else:
         host, rows = HostState(), []
-        state = jax.jit(agent.init)(key)
+        state = program.init(key)
         os.makedirs(out_dir, exist_ok=True)
         if os.path.exists(log_path):
             os.remove(log_path)  # the log is remade from the episodes; answers are never removed
@@ -311,7 +310,7 @@ def run_online(
     except BaseException:
         oracle_impl.close()
         raise
-    set_constraint = jax.jit(agent.set_constraint)
+    set_constraint = program.set_constraint
     compile_s = time.perf_counter() - t0
     learned_mta = None if host.learned is None else MTA.parse(
         host.learned, alphabet, max_depth=shield_config.max_depth, max_paths=config.max_paths

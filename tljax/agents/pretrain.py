@@ -33,7 +33,7 @@ This module binds them into a :class:`Trainer`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import partial
+from functools import cache, partial
 from typing import Any, NamedTuple
 
 import jax
@@ -89,7 +89,8 @@ class Trainer(NamedTuple):
             independent runs (``jax.vmap(init)(keys)``, leading axis ``[num_seeds]``) stepped
             together under ``vmap``; metrics get a ``[size, num_seeds]`` shape. All seeds share
             the iteration counter, so the update and evaluation conditionals stay conditionals;
-            each seed equals its own single-seed run up to float rounding.
+            each seed equals its own single-seed run up to float rounding. The same arguments
+            give the same function object, so jitting it again reuses its trace.
         train: ``key -> (TrainState, Metrics[total_iterations])``, pure and jittable end to end.
         evaluate: ``(params, key, level, num_episodes, max_num_paths=None, epsilon=0.0) ->
             float32[]`` greedy (with ``epsilon > 0``: epsilon-greedy) success rate within
@@ -160,7 +161,7 @@ def make_train(config: PretrainConfig, env=None, env_params=None, ensemble: int 
         init=partial(train_step.init_state, setup),
         step=partial(train_step.step, setup),
         run=partial(train_step.run, setup),
-        make_chunk=partial(train_step.make_chunk, setup),
+        make_chunk=cache(partial(train_step.make_chunk, setup)),
         train=train,
         evaluate=partial(evaluation.evaluate, setup),
         act=partial(act, setup),

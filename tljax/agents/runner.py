@@ -20,11 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tljax.agents import checkpoint
+from tljax.agents import checkpoint, programs
 from tljax.agents.config import PretrainConfig
 from tljax.agents.env_sharding import data_parallel, env_mesh
 from tljax.agents.evaluation import evaluate_levels, final_evaluation
-from tljax.agents.pretrain import make_train, shield_params
+from tljax.agents.pretrain import shield_params
 from tljax.agents.provenance import (
     HOST_ONLY_FIELDS,
     branch_state,
@@ -165,7 +165,7 @@ def pretrain(
             f"{out_dir} already holds a run's checkpoints: pass --resume to continue it, or "
             "choose another --out"
         )
-    trainer = make_train(config)
+    trainer = programs.trainer(config)  # an earlier run's in this process: traced once
     key = jax.random.key(config.seed)
     template = jax.eval_shape(trainer.init, key)
     log_path = os.path.join(out_dir, "log.csv")

@@ -1,0 +1,92 @@
+"""The functions a host loop runs, built once per process and config and shared by its runs.
+
+Tracing and lowering a training chunk takes seconds (the tests' tiny pre-training chunk about
+5 s, an online chunk about 2 s, on 2 cores), and JAX's persistent compilation cache saves only
+the compile after them. ``jax.jit`` skips all three when it is handed a function object it has
+already traced for the same shapes, so ``pretrain`` and ``run_online`` take their functions from
+the caches here: a run whose config equals an earlier run's in the same process (a resume after
+a stop, an online run that differs only in its outer loop's fields) gets the same objects and
+does not trace its programs again. Everything cached is a pure function or an immutable array, so
+sharing it changes no result; a cache holds the few configs used last (``maxsize``).
+
+Call these from host code, never under a trace (they build the layout pools concretely).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+
+from tljax.agents.config import PretrainConfig
+from tljax.agents.online import OnlineAgent, make_online, online_env
+from tljax.agents.online_config import OnlineConfig
+from tljax.agents.policy import build_network
+from tljax.agents.pretrain import Trainer, make_train
+from tljax.logic import MTA, encode
+
+
+@functools.lru_cache(maxsize=4)
+def trainer(config: PretrainConfig) -> Trainer:
+    """``make_train(config)`` (default env, one network), built once per config.
+
+    Its ``make_chunk`` returns the same function object for the same arguments, so a second
+    ``jax.jit(trainer(config).make_chunk(k))`` reuses the first one's trace and lowering.
+    """
+    return make_train(config)
+
+
+def online_world(config: OnlineConfig, shield_config: PretrainConfig) -> tuple[Any, Any]:
+    """``online_env(config, shield_config)`` (the env and its layout family), built once per
+    shield config and ``config.inner_loop()``."""
+    return _online_world(config.inner_loop(), shield_config)
+
+
+@functools.lru_cache(maxsize=8)
+def _online_world(config: OnlineConfig, shield_config: PretrainConfig) -> tuple[Any, Any]:
+    return online_env(config, shield_config)
+
+
+class OnlineProgram(NamedTuple):
+    """What :func:`tljax.agents.online_loop.run_online` runs, jitted.
+
+    Attributes:
+        env, env_params: the online world (:func:`online_world`).
+        agent: the inner loop's functions (:func:`tljax.agents.online.make_online`).
+        chunk: ``jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)``.
+        init: ``jax.jit(agent.init)``.
+        set_constraint: ``jax.jit(agent.set_constraint)``.
+    """
+
+    env: Any
+    env_params: Any
+    agent: OnlineAgent
+    chunk: Any
+    init: Any
+    set_constraint: Any
+
+
+def online_program(
+    config: OnlineConfig, shield_config: PretrainConfig, truth: MTA
+) -> OnlineProgram:
+    """The inner loop of an online run under a shield trained with ``shield_config``, judging
+    violations by the true constraint ``truth``; built once per shield config, truth and
+    ``config.inner_loop()`` (the outer loop's fields take no part)."""
+    return _online_program(config.inner_loop(), shield_config, truth)
+
+
+@functools.lru_cache(maxsize=8)
+def _online_program(
+    config: OnlineConfig, shield_config: PretrainConfig, truth: MTA
+) -> OnlineProgram:
+    env, env_params = _online_world(config, shield_config)
+    network = build_network(shield_config, int(env.num_actions), int(env.num_letters))
+    truth_task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
+    agent = make_online(config, network, shield_config, truth_task, env, env_params)
+    return OnlineProgram(
+        env=env, env_params=env_params, agent=agent,
+        chunk=jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0),
+        init=jax.jit(agent.init), set_constraint=jax.jit(agent.set_constraint),
+    )  # fmt: skip
+
