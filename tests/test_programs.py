@@ -6,6 +6,7 @@ import dataclasses
 import pathlib
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from lowered import lowered
 from online_small import LETTER_INNER
@@ -45,21 +46,28 @@ def test_the_inner_loop_reads_no_field_of_the_outer_loop():
     truth = MTA.parse(TRUTH, "abcdefgh", max_depth=shield_config.max_depth)
     task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
 
-    def chunk_jaxpr(config):
+    def jaxprs(config):
+        """The jaxprs (text and constants) of the agent's init, step and set_constraint."""
         agent = make_online(config, network, shield_config, task)
-        state = jax.eval_shape(agent.init, jax.random.key(config.seed))
-        closed = jax.make_jaxpr(agent.make_chunk(4))(state, shield_params)
-        return str(closed.jaxpr), closed.consts
+        key = jax.random.key(config.seed)
+        state = jax.eval_shape(agent.init, key)
+        paths = jnp.full((config.max_paths, shield_config.max_depth), -1, jnp.int8)
+        active = jnp.bool_(True)
+        return [
+            jax.make_jaxpr(agent.init)(key),
+            jax.make_jaxpr(agent.step)(state, shield_params),  # what a chunk scans
+            jax.make_jaxpr(agent.set_constraint)(state, paths, active),
+        ]
 
-    base_text, base_consts = chunk_jaxpr(LETTER.inner_loop())
+    base = jaxprs(LETTER.inner_loop())
     for changes in OUTER_MOVED:
         config = LETTER.replace(**changes)
         assert config.inner_loop() == LETTER.inner_loop()
-        text, consts = chunk_jaxpr(config)
-        assert text == base_text
-        assert len(consts) == len(base_consts)
-        for a, b in zip(consts, base_consts, strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        for closed, expected in zip(jaxprs(config), base, strict=True):
+            assert str(closed.jaxpr) == str(expected.jaxpr)
+            assert len(closed.consts) == len(expected.consts)
+            for a, b in zip(closed.consts, expected.consts, strict=True):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_inner_loop_keeps_the_inner_fields_and_resets_the_outer_ones():
@@ -71,7 +79,8 @@ def test_inner_loop_keeps_the_inner_fields_and_resets_the_outer_ones():
 
 
 def test_a_second_online_run_of_one_inner_loop_lowers_no_chunk(tmp_path):
-    config = LETTER.replace(seed=9173)  # a seed no other test runs: its first run lowers its chunk
+    config = LETTER
+    programs.clear()  # so that the first run lowers its chunk (compiled by test_online.py too)
     with lowered() as first:
         a = run_online(config, LETTER_SHIELD, TRUTH, str(tmp_path / "a"), progress=False)
     assert "jit(chunk)" in first
@@ -85,6 +94,6 @@ def test_a_second_online_run_of_one_inner_loop_lowers_no_chunk(tmp_path):
     assert programs.online_program(config.replace(episodes=5), shield_config, truth) is (
         programs.online_program(config, shield_config, truth)
     )
-    assert programs.online_program(config.replace(seed=9174), shield_config, truth) is not (
+    assert programs.online_program(config.replace(seed=1), shield_config, truth) is not (
         programs.online_program(config, shield_config, truth)
     )

@@ -90,3 +90,9 @@ def _online_program(
         init=jax.jit(agent.init), set_constraint=jax.jit(agent.set_constraint),
     )  # fmt: skip
 
+
+def clear() -> None:
+    """Drops every cached function (and with them JAX's compiled programs for them)."""
+    trainer.cache_clear()
+    _online_world.cache_clear()
+    _online_program.cache_clear()
