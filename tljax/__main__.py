@@ -3,7 +3,8 @@
 The commands: learn, pretrain, evaluate-shield, export-state, final-eval, average-shields, sweep,
 online.
 
-Each subcommand lives with the part of tljax it drives; this module only dispatches.
+Each subcommand lives with the part of tljax it drives; this module only dispatches, after
+turning on the persistent compilation cache (:mod:`tljax.compile_cache`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+from tljax import compile_cache
 
 # (module, what it provides). A module exposes ``register(subparsers)``, which adds its
 # subcommands with ``set_defaults(func=run)``, where ``run(args) -> int``.
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    compile_cache.enable()  # compiled programs kept across runs (tljax/compile_cache.py)
     return int(args.func(args) or 0)
 
 
