@@ -6,6 +6,9 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
+from tljax.__main__ import main
 from tljax.compile_cache import cache_dir
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -19,6 +22,19 @@ def test_cache_dir_follows_the_environment(tmp_path):
     assert cache_dir({"TLJAX_COMPILE_CACHE": "off"}) is None
     assert cache_dir({"TLJAX_COMPILE_CACHE": " OFF "}) is None
     assert cache_dir({"JAX_COMPILATION_CACHE_DIR": "/j", "TLJAX_COMPILE_CACHE": "/t"}) is None
+
+
+def test_a_cache_that_is_a_file_is_refused_by_name(tmp_path, monkeypatch, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("kept")
+    with pytest.raises(ValueError, match="TLJAX_COMPILE_CACHE=.*afile.* is not a directory"):
+        cache_dir({"TLJAX_COMPILE_CACHE": str(afile)})
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("TLJAX_COMPILE_CACHE", str(afile))
+    out = tmp_path / "state"
+    assert main(["export-state", "--checkpoint", str(tmp_path / "run"), "--out", str(out)]) == 2
+    assert "TLJAX_COMPILE_CACHE" in capsys.readouterr().err
+    assert afile.read_text() == "kept" and not out.exists()  # refused before anything ran
 
 
 def test_the_command_line_stores_its_programs_under_xdg_cache_home(tmp_path):

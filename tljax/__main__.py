@@ -57,7 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    compile_cache.enable()  # compiled programs kept across runs (tljax/compile_cache.py)
+    try:
+        compile_cache.enable()  # compiled programs kept across runs (tljax/compile_cache.py)
+    except ValueError as error:
+        print(f"tljax: {error}", file=sys.stderr)
+        return 2
     return int(args.func(args) or 0)
 
 

@@ -18,17 +18,27 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 
+import jax
+
 OFF = "off"
 
 
 def cache_dir(environ: Mapping[str, str]) -> str | None:
-    """The directory the command line sets, or None: JAX's own variable is set, or it is off."""
+    """The directory the command line sets, or None: JAX's own variable is set, or it is off.
+
+    Raises:
+        ValueError: ``TLJAX_COMPILE_CACHE`` names something that exists and is not a directory.
+    """
     if environ.get("JAX_COMPILATION_CACHE_DIR"):
         return None
     chosen = environ.get("TLJAX_COMPILE_CACHE", "").strip()
     if chosen.lower() == OFF:
         return None
     if chosen:
+        if os.path.exists(chosen) and not os.path.isdir(chosen):
+            raise ValueError(
+                f"TLJAX_COMPILE_CACHE={chosen!r} is not a directory: name a directory, or 'off'"
+            )
         return chosen
     base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "tljax", "jax-compile")
@@ -39,7 +49,5 @@ def enable(environ: Mapping[str, str] | None = None) -> str | None:
     returns the directory, or None when it left JAX's setting alone."""
     directory = cache_dir(os.environ if environ is None else environ)
     if directory is not None:
-        import jax
-
         jax.config.update("jax_compilation_cache_dir", directory)
     return directory
