@@ -35,7 +35,9 @@ with about 2000 cache entries (57 MB) against 65 (38 MB).
 The fixtures below are the tiny pre-training run (``shield_tiny.TINY``) that
 test_shield_train.py, test_shield_branch.py, test_shield_warm_start.py and test_sweep.py share,
 built once per test process: the modules an xdist worker runs reuse one trace and one run
-(their states are immutable arrays, and the chunk is not donated).
+(their states are immutable arrays, and the chunk is not donated). They import jax in their
+bodies, not here: the xdist controller loads this file too but runs no test, and the jax import
+there (4-5 s on 2 cores) came before the workers started.
 """
 
 import os
@@ -50,25 +52,26 @@ os.environ.setdefault(
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
-import chex  # noqa: E402 (after the XLA flags)
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from shield_tiny import CHUNK, TINY  # noqa: E402
-
-from tljax.agents.pretrain import make_train  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def trainer():
     """``make_train(TINY)``, once per test process (each xdist worker builds its own)."""
+    from shield_tiny import TINY
+
+    from tljax.agents.pretrain import make_train
+
     return make_train(TINY)
 
 
 @pytest.fixture(scope="session")
 def chunk(trainer):
     """The jitted chunk of ``CHUNK`` iterations; it fails a test that traces it twice."""
+    import chex
+    import jax
+    from shield_tiny import CHUNK
+
     chex.clear_trace_counter()  # the count is per function: start it for this chunk
     return jax.jit(chex.assert_max_traces(trainer.make_chunk(CHUNK), n=1))
 
@@ -76,6 +79,11 @@ def chunk(trainer):
 @pytest.fixture(scope="session")
 def trained(trainer, chunk):
     """States after each chunk and the stacked metrics of an uninterrupted 400-iteration run."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from shield_tiny import CHUNK, TINY
+
     state = jax.jit(trainer.init)(jax.random.key(0))
     states, metrics = [state], []
     for _ in range(TINY.total_iterations // CHUNK):

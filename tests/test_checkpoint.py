@@ -82,6 +82,7 @@ def test_an_error_that_is_not_damage_is_raised_not_skipped(tmp_path):
     assert sorted(os.listdir(directory)) == ["1", "2"]
 
 
+@pytest.mark.slow
 def test_pretrain_resume_skips_a_damaged_newest_checkpoint_and_ends_where_it_would(
     tmp_path, capsys
 ):

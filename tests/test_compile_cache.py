@@ -37,6 +37,7 @@ def test_a_cache_that_is_a_file_is_refused_by_name(tmp_path, monkeypatch, capsys
     assert afile.read_text() == "kept" and not out.exists()  # refused before anything ran
 
 
+@pytest.mark.slow  # a fresh interpreter: the jax import and a compile, ~12 s on this CPU
 def test_the_command_line_stores_its_programs_under_xdg_cache_home(tmp_path):
     env = {k: v for k, v in os.environ.items()
            if k not in ("JAX_COMPILATION_CACHE_DIR", "TLJAX_COMPILE_CACHE")}  # fmt: skip

@@ -659,6 +659,7 @@ def test_proposed_learns_the_truth_and_then_violates_less(tmp_path):
     assert np.isfinite(results["return_mean"])
 
 
+@pytest.mark.slow
 def test_known_violates_less_than_naive_shield(tmp_path):
     config = LETTER.replace(episodes=48)
     known = run_online(config.replace(method="known"), LETTER_SHIELD, TRUTH,

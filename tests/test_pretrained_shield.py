@@ -20,10 +20,19 @@ def saved_iteration(shield: pathlib.Path) -> int:
     return int(checkpoint.read_meta(checkpoint.checkpoints_in(str(shield)))["iteration"])
 
 
-def test_committed_letter_shield_solves_unseen_level3_tasks():
+LEVEL3 = dict(env=None, level=3, episodes=128, seed=11)
+
+
+@pytest.fixture(scope="module")
+def letter_level3() -> dict:
+    """The committed Letter shield's greedy evaluation at level 3 (128 episodes)."""
+    return evaluate_checkpoint(str(PRETRAINED), **LEVEL3)
+
+
+def test_committed_letter_shield_solves_unseen_level3_tasks(letter_level3):
     # 128 episodes: the shield measured 0.992 at level 3 over 500 episodes (results.json), so a
     # rate under 0.85 means the network code no longer matches the committed parameters.
-    result = evaluate_checkpoint(str(PRETRAINED), env=None, level=3, episodes=128, seed=11)
+    result = letter_level3
     assert result["env"] == "Letter-7x7" and result["iteration"] == saved_iteration(PRETRAINED)
     assert result["success_rate"] >= 0.85
 
@@ -35,23 +44,26 @@ def test_committed_maze_shield_solves_unseen_level1_tasks():
     result = evaluate_checkpoint(str(MAZE), env=None, level=1, episodes=64, seed=11)
     assert result["env"] == "Maze-11x11" and result["iteration"] == saved_iteration(MAZE)
     assert result["mask_blocked_actions"] and result["success_rate"] >= 0.85
-
-    # Scored together, shields act on their mean Q: two copies act as one.
-    twice = evaluate_checkpoint([str(MAZE)] * 2, env=None, level=1, episodes=64, seed=11)
-    assert twice["checkpoint"] == [str(MAZE)] * 2
-    assert twice["iteration"] == [saved_iteration(MAZE)] * 2
-    assert twice["success_rate"] == result["success_rate"]
     with pytest.raises(ValueError, match="config field 'env' = 'Letter-7x7'"):
         evaluate_checkpoint([str(MAZE), str(PRETRAINED)], env=None, level=1, episodes=8, seed=0)
     with pytest.raises(ValueError, match="ensemble must be at least 1, got 0"):
         make_train(PretrainConfig(), ensemble=0)
 
 
-def test_epsilon_greedy_evaluation():
+@pytest.mark.slow
+def test_two_copies_of_a_shield_score_as_one():
+    """Scored together, shields act on their mean Q: two copies act as one."""
+    once = evaluate_checkpoint(str(MAZE), env=None, level=1, episodes=64, seed=11)
+    twice = evaluate_checkpoint([str(MAZE)] * 2, env=None, level=1, episodes=64, seed=11)
+    assert twice["checkpoint"] == [str(MAZE)] * 2
+    assert twice["iteration"] == [saved_iteration(MAZE)] * 2
+    assert twice["success_rate"] == once["success_rate"]
+
+
+def test_epsilon_greedy_evaluation(letter_level3):
     """epsilon 1 is the uniform random policy: far below the trained shield at level 3; a tiny
     epsilon gives the greedy rate within a few episodes' difference."""
-    kwargs = dict(env=None, level=3, episodes=128, seed=11)
-    greedy = evaluate_checkpoint(str(PRETRAINED), **kwargs)["success_rate"]
+    kwargs, greedy = LEVEL3, letter_level3["success_rate"]
     random = evaluate_checkpoint(str(PRETRAINED), epsilon=1.0, **kwargs)
     assert random["epsilon"] == 1.0 and random["success_rate"] < greedy - 0.3
     near = evaluate_checkpoint(str(PRETRAINED), epsilon=0.01, **kwargs)["success_rate"]

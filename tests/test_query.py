@@ -92,15 +92,18 @@ TIMING = {"wall_s", "env_steps_per_s", "env_steps_per_s_inner", "refit_s_total",
           "refit_s_median", "compile_s", "shield"}  # fmt: skip
 
 
-def whole_and_resumed(base, config: OnlineConfig):
-    """One run of ``config`` whole (``base/whole``), one cut at 48 episodes and resumed
-    (``base/cut``): ``(base, whole results, resumed results)``."""
-    shield = "pretrained/letter-shield"
-    whole = run_online(config, shield, "ab | cd", str(base / "whole"), progress=False)
-    run_online(config.replace(episodes=48), shield, "ab | cd", str(base / "cut"), progress=False)
-    resumed = run_online(config, shield, "ab | cd", str(base / "cut"), progress=False,
-                         resume=True)  # fmt: skip
-    return base, whole, resumed
+SHIELD = "pretrained/letter-shield"
+
+
+def whole_run(base, config: OnlineConfig) -> tuple:
+    """One run of ``config`` whole, in ``base/whole``: ``(base, results)``."""
+    return base, run_online(config, SHIELD, "ab | cd", str(base / "whole"), progress=False)
+
+
+def cut_and_resumed(base, config: OnlineConfig) -> dict:
+    """One run of ``config`` cut at 48 episodes and resumed, in ``base/cut``: its results."""
+    run_online(config.replace(episodes=48), SHIELD, "ab | cd", str(base / "cut"), progress=False)
+    return run_online(config, SHIELD, "ab | cd", str(base / "cut"), progress=False, resume=True)
 
 
 def assert_resumed_like_whole(base, whole: dict, resumed: dict) -> None:
@@ -112,19 +115,21 @@ def assert_resumed_like_whole(base, whole: dict, resumed: dict) -> None:
         assert [json.loads(x) for x in a] == [json.loads(x) for x in b]
 
 
+UNCERTAIN = OnlineConfig(
+    **LETTER_INNER, episodes=96, refit_every=16, query="uncertain", label_budget=40,
+    checkpoint_every=1,
+)  # fmt: skip
+
+
 @pytest.fixture(scope="module")
-def uncertain_runs(tmp_path_factory):
-    config = OnlineConfig(
-        **LETTER_INNER, episodes=96, refit_every=16, query="uncertain", label_budget=40,
-        checkpoint_every=1,
-    )  # fmt: skip
-    return whole_and_resumed(tmp_path_factory.mktemp("query"), config)
+def uncertain_run(tmp_path_factory):
+    return whole_run(tmp_path_factory.mktemp("query"), UNCERTAIN)
 
 
 def test_the_budget_is_never_exceeded_and_the_file_says_which_episodes_were_settled(
-    uncertain_runs,
+    uncertain_run,
 ):
-    base, whole, _ = uncertain_runs
+    base, whole = uncertain_run
     assert whole["labels"] <= 40
     records = read_labels(os.path.join(base, "whole", "labels.jsonl"), "abcdefgh")
     answers = [r for r in records if r.source != SETTLED]
@@ -136,26 +141,23 @@ def test_the_budget_is_never_exceeded_and_the_file_says_which_episodes_were_sett
     assert len({r.episode for r in records}) == len(records)  # each episode once
 
 
-def test_resume_keeps_the_query_state(uncertain_runs):
-    assert_resumed_like_whole(*uncertain_runs)
+@pytest.mark.slow
+def test_resume_keeps_the_query_state(uncertain_run):
+    base, whole = uncertain_run
+    assert_resumed_like_whole(base, whole, cut_and_resumed(base, UNCERTAIN))
 
 
-@pytest.fixture(scope="module")
-def committee_runs(tmp_path_factory):
+@pytest.mark.slow
+def test_resume_keeps_the_committee_state(tmp_path):
+    """The vote, the audits (their harmonic schedule), phi_hat's vote and the implied labels
+    all resume exactly."""
     config = OnlineConfig(
         num_envs=8, chunk_iterations=32, episodes=96, refit_every=16, query="committee",
         audit=0.3, audit_schedule="harmonic", learn_implied=True, checkpoint_every=1,
     )  # fmt: skip
-    return whole_and_resumed(tmp_path_factory.mktemp("committee"), config)
-
-
-@pytest.mark.slow
-def test_resume_keeps_the_committee_state(committee_runs):
-    """The vote, the audits (their harmonic schedule), phi_hat's vote and the implied labels
-    all resume exactly."""
-    _, whole, _ = committee_runs
+    _, whole = whole_run(tmp_path, config)
     assert whole["settled"] > 0 and whole["audited"] > 0
-    assert_resumed_like_whole(*committee_runs)
+    assert_resumed_like_whole(tmp_path, whole, cut_and_resumed(tmp_path, config))
 
 
 # --- --query occam: the cheapest consistent MTA decides, with a cost margin -------------------

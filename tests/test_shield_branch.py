@@ -93,6 +93,7 @@ def test_weight_average_tracks_the_online_params_and_changes_nothing_else(traine
     assert (np.asarray(metrics.ema_eval_success) == -1).all()  # no average kept
 
 
+@pytest.mark.slow
 def test_the_curriculum_can_be_promoted_on_the_weight_average(trained):
     """``promote_on="ema"``: a level rises at an evaluation exactly when the average's score
     passes the threshold. The average barely moves from the random init here (tau 1e-6), and at

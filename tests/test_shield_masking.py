@@ -98,6 +98,7 @@ def test_masked_policy_always_moves(trainer, epsilon):
     assert not bool((stepped.position != state.position).any(-1).all())
 
 
+@pytest.mark.slow
 def test_masked_training_stores_only_allowed_actions(trainer):
     env, params = tljax.envs.make("Maze-11x11")
     state = jax.jit(trainer.init)(jax.random.key(7))

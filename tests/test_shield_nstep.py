@@ -96,6 +96,7 @@ def test_n_step_replay_matches_transitions_rebuilt_from_one_step_run(n):
     assert (reach > 1).any()  # a completion inside a window, not on its first step
 
 
+@pytest.mark.slow
 def test_n_step_her_rows_are_consistent():
     config = TINY.replace(n_step=3, learning_starts=10**9, eval_every=1000)
     state = run(config)

@@ -405,6 +405,7 @@ def test_any_spec_parses_or_is_a_value_error(spec):
         assert len(parsed.configs) == len(parsed.members) >= 1
 
 
+@pytest.mark.slow
 def test_every_sweepable_field_traces():
     """All of SWEEPABLE swept at once (two members) run through init and two chunks (traced
     once), and each member keeps its own values."""
