@@ -1,9 +1,9 @@
 """The online phase: the action rule, the shaping term, the jitted loop, the host loop and its CLI.
 
 Every test on the Letter world shares one compiled chunk: the tests that build the agent with
-``make_online`` use the program ``run_online`` compiles for ``LETTER`` (same config, truth, seed
-and donation), so JAX's persistent compilation cache (tests/conftest.py) serves it to both. Only
-``naive-shield`` (another action rule) compiles a second chunk.
+``make_online`` use the program ``run_online`` compiles for ``LETTER`` (same config, world
+shapes and donation), so JAX's persistent compilation cache (tests/conftest.py) serves it to
+both. Only ``naive-shield`` (another action rule) compiles a second chunk.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import pytest
 from online_small import LETTER_INNER
 
 from tljax.__main__ import main
-from tljax.agents import checkpoint
+from tljax.agents import checkpoint, programs
 from tljax.agents.online import choose_q, letters_to_go, make_online, shaping_reward
 from tljax.agents.online_config import OnlineConfig
 from tljax.agents.online_loop import run_online
@@ -280,18 +280,25 @@ def shield():
 @pytest.fixture(scope="module")
 def agent(shield):
     network, _, shield_config = shield
-    truth = encode(mta(TRUTH), max_paths=len(mta(TRUTH).paths), max_depth=DEPTH)
-    return make_online(LETTER, network, shield_config, truth)
+    env, _ = programs.online_world(LETTER, shield_config)
+    return make_online(LETTER, network, shield_config, env)
 
 
 @pytest.fixture(scope="module")
-def loop(agent):
-    """``(init, chunk, set_constraint)`` jitted; the chunk fails a test that traces it twice."""
+def loop(agent, shield):
+    """``(init, chunk, set_constraint)`` jitted, with ``LETTER``'s world (its layout family and
+    ``TRUTH``) bound; the chunk fails a test that traces it twice."""
+    world = programs.world(LETTER, shield[2], mta(TRUTH))
     chex.clear_trace_counter()
     chunk = jax.jit(
         chex.assert_max_traces(agent.make_chunk(LETTER.chunk_iterations), n=1), donate_argnums=0
     )
-    return jax.jit(agent.init), chunk, jax.jit(agent.set_constraint)
+    init = jax.jit(agent.init)
+    return (
+        lambda key: init(key, world),
+        lambda state, shield_params: chunk(state, shield_params, world),
+        jax.jit(agent.set_constraint),
+    )
 
 
 def run_chunks(chunk, state, shield_params, count):
@@ -462,9 +469,12 @@ def uninterrupted(tmp_path_factory):
 
 def final_state(out: pathlib.Path, agent) -> dict:
     """The newest checkpoint: the inner loop's state and the last chunk's report."""
-    state = jax.eval_shape(agent.init, jax.random.key(0))
-    shield_params = load_shield(LETTER_SHIELD)[1]
-    ends = jax.eval_shape(agent.make_chunk(RESUME.chunk_iterations), state, shield_params)[1]
+    _, shield_params, shield_config = load_shield(LETTER_SHIELD)
+    world = programs.world(RESUME, shield_config, mta(TRUTH))
+    state = jax.eval_shape(agent.init, jax.random.key(0), world)
+    ends = jax.eval_shape(
+        agent.make_chunk(RESUME.chunk_iterations), state, shield_params, world
+    )[1]
     restored = checkpoint.restore_state(
         str(out / "checkpoints"), {"state": state, "ends": ends}
     )

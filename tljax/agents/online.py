@@ -41,6 +41,7 @@ from tljax.agents.online_types import (
     OnlineAgent,
     OnlineEnvs,
     OnlineState,
+    OnlineWorld,
     RewardTransition,
 )
 from tljax.agents.replay import replay_add, replay_init, replay_sample
@@ -154,28 +155,27 @@ def online_env(config: OnlineConfig, shield_config: Any) -> tuple[Any, Any]:
 
 
 def make_online(
-    config: OnlineConfig, shield_network: Any, shield_config: Any, truth: TaskState,
-    env: Any = None, env_params: Any = None,
+    config: OnlineConfig, shield_network: Any, shield_config: Any, env: Any
 ) -> OnlineAgent:
     """Builds the inner loop's functions.
+
+    The world (the env's params, the true constraint) and the key are their arguments, so the
+    functions read neither ``config.seed`` nor ``config.layouts``
+    (:data:`tljax.agents.online_config.WORLD_FIELDS`).
 
     Args:
         config: the online config.
         shield_network: the frozen shield (:func:`tljax.agents.policy.load_shield`); its params
             are an argument of ``step`` / ``chunk``.
-        shield_config: the shield's pre-training config (env, blocked-action masking).
-        truth: the true constraint, ``paths int8[Pt, D]`` (pointers 0), for judging violations.
-        env, env_params: the online world; by default :func:`online_env` (pass them when the
-            caller has built them already: the layout pool is sampled once).
+        shield_config: the shield's pre-training config (env, depth, blocked-action masking).
+        env: the online env (:func:`online_env`).
 
     Returns:
         An :class:`OnlineAgent`.
     """
-    if env is None:
-        env, env_params = online_env(config, shield_config)
     n, horizon, method = config.num_envs, config.max_episode_steps, config.method
     num_actions = int(env.num_actions)
-    depth = int(truth.paths.shape[-1])
+    depth = shield_config.max_depth
     net = RewardQNetwork(
         num_actions=num_actions, obs_features=config.obs_features, hidden=config.hidden,
         conv_strides=config.conv_strides,
@@ -190,7 +190,7 @@ def make_online(
     v_extra = jax.vmap(extra_inputs, in_axes=(0, 0, None, None))
     v_shaping = jax.vmap(shaping_reward, in_axes=(0, 0, None, None, None, 0))
 
-    def allowed(obs: jax.Array) -> jax.Array | None:
+    def allowed(obs: jax.Array, env_params: Any) -> jax.Array | None:
         return policy.allowed_actions(env, env_params, obs, shield_config.mask_blocked_actions)
 
     def broadcast(task: TaskState, count: int) -> TaskState:
@@ -209,9 +209,11 @@ def make_online(
             min_length=config.probe_length, max_length=config.probe_length, max_num_paths=1,
         )  # fmt: skip
 
-    def fresh_envs(key: jax.Array, constraint: TaskState, active: jax.Array) -> OnlineEnvs:
+    def fresh_envs(
+        key: jax.Array, constraint: TaskState, active: jax.Array, world: OnlineWorld
+    ) -> OnlineEnvs:
         key_env, key_probe = jax.random.split(key)
-        obs, env_state = v_reset(jax.random.split(key_env, n), env_params)
+        obs, env_state = v_reset(jax.random.split(key_env, n), world.env_params)
         learned = broadcast(constraint, n)
         probing = jnp.zeros((n,), bool)
         if probes:
@@ -222,17 +224,18 @@ def make_online(
             env_state=env_state, obs=obs, t=jnp.zeros((n,), jnp.int32),
             collected=jnp.zeros((n,), bool), ep_return=jnp.zeros((n,), jnp.float32),
             ep_discounted=jnp.zeros((n,), jnp.float32), learned=learned, probing=probing,
-            truth=broadcast(truth, n),
+            truth=broadcast(world.truth, n),
             letters=jnp.full((n, horizon), -1, jnp.int8),
             actions=jnp.zeros((n, horizon), jnp.int8), start=env_state,
         )  # fmt: skip
 
-    def init(key: jax.Array) -> OnlineState:
+    def init(key: jax.Array, world: OnlineWorld) -> OnlineState:
         key_net, key_env, key_next = jax.random.split(key, 3)
         known = method == "known"
+        truth = world.truth
         constraint = empty.replace(paths=empty.paths.at[: truth.paths.shape[0]].set(truth.paths))
         constraint = constraint if known else empty
-        envs = fresh_envs(key_env, constraint, jnp.bool_(known))
+        envs = fresh_envs(key_env, constraint, jnp.bool_(known), world)
         extra = v_extra(envs.collected, envs.learned, jnp.bool_(known), method)
         params = net.init(key_net, envs.obs[:1], extra[:1])
         example = RewardTransition(
@@ -263,19 +266,23 @@ def make_online(
             envs=envs.replace(learned=learned, probing=keep),
         )
 
-    def loss_fn(params, target_params, batch: RewardTransition) -> jax.Array:
+    def loss_fn(params, target_params, batch: RewardTransition, env_params: Any) -> jax.Array:
         q = net.apply(params, batch.obs, batch.extra)
         q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
         next_q = policy.masked(
             net.apply(target_params, batch.next_obs, batch.next_extra),
-            allowed(batch.next_obs), -jnp.inf,
+            allowed(batch.next_obs, env_params), -jnp.inf,
         ).max(-1)
         target = batch.reward + config.gamma * jnp.where(batch.terminated, 0.0, next_q)
         return optax.huber_loss(q_taken, jax.lax.stop_gradient(target)).mean()
 
-    def update(state: OnlineState, key: jax.Array) -> tuple[OnlineState, jax.Array]:
+    def update(
+        state: OnlineState, key: jax.Array, env_params: Any
+    ) -> tuple[OnlineState, jax.Array]:
         batch = replay_sample(state.replay, key, config.batch_size)
-        loss, grads = jax.value_and_grad(loss_fn)(state.params, state.target_params, batch)
+        loss, grads = jax.value_and_grad(loss_fn)(
+            state.params, state.target_params, batch, env_params
+        )
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         target = optax.incremental_update(params, state.target_params, config.target_tau)
@@ -284,13 +291,15 @@ def make_online(
         )
         return state, loss
 
-    def step(state: OnlineState, shield_params: Any) -> tuple[OnlineState, EpisodeEnd]:
+    def step(
+        state: OnlineState, shield_params: Any, world: OnlineWorld
+    ) -> tuple[OnlineState, EpisodeEnd]:
         key_next, key_act, key_eps, key_rand, key_env, key_reset, key_upd = jax.random.split(
             state.key, 7
         )
         envs = state.envs
         # 1. act
-        mask = allowed(envs.obs)
+        mask = allowed(envs.obs, world.env_params)
         extra = v_extra(envs.collected, envs.learned, state.active, method)
         q_r = net.apply(state.params, envs.obs, extra)
         follow = (state.active | envs.probing) & ~v_satisfied(envs.learned)
@@ -311,7 +320,7 @@ def make_online(
 
         # 2. env step, the reward once per episode, both constraints progressed
         next_obs, env_state, env_reward, terminated, truncated, info = v_step(
-            jax.random.split(key_env, n), envs.env_state, action, env_params
+            jax.random.split(key_env, n), envs.env_state, action, world.env_params
         )
         letter = info["letter"].astype(jnp.int32)
         reward = jnp.where(envs.collected, 0.0, env_reward).astype(jnp.float32)
@@ -351,7 +360,7 @@ def make_online(
             satisfied_learned=v_satisfied(learned) & state.active & ~envs.probing,
             loss=jnp.zeros((), jnp.float32), epsilon=eps,
         )  # fmt: skip
-        fresh = fresh_envs(key_reset, state.constraint, state.active)
+        fresh = fresh_envs(key_reset, state.constraint, state.active, world)
 
         def pick(new, old):
             return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
@@ -369,7 +378,7 @@ def make_online(
         def do_updates(s: OnlineState) -> tuple[OnlineState, jax.Array]:
             losses = []
             for key_batch in jax.random.split(key_upd, config.updates_per_iteration):
-                s, loss = update(s, key_batch)
+                s, loss = update(s, key_batch, world.env_params)
                 losses.append(loss)
             return s, jnp.mean(jnp.stack(losses))
 
@@ -381,12 +390,16 @@ def make_online(
         return state, ended.replace(loss=loss.astype(jnp.float32))
 
     def make_chunk(size: int):
-        def chunk(state: OnlineState, shield_params: Any) -> tuple[OnlineState, EpisodeEnd]:
-            return jax.lax.scan(lambda s, _: step(s, shield_params), state, None, length=size)
+        def chunk(
+            state: OnlineState, shield_params: Any, world: OnlineWorld
+        ) -> tuple[OnlineState, EpisodeEnd]:
+            return jax.lax.scan(
+                lambda s, _: step(s, shield_params, world), state, None, length=size
+            )
 
         return chunk
 
     return OnlineAgent(
-        config=config, network=net, env=env, env_params=env_params, init=init, step=step,
-        make_chunk=make_chunk, set_constraint=set_constraint,
+        config=config, network=net, env=env, init=init, step=step, make_chunk=make_chunk,
+        set_constraint=set_constraint,
     )  # fmt: skip

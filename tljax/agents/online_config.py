@@ -21,6 +21,9 @@ OUTER_LOOP_FIELDS = (
     "max_labels_per_refit", "query", "audit", "audit_schedule", "committee_size",
     "committee_noise", "committee_quorum", "learn_implied", "label_budget", "checkpoint_every",
 )  # fmt: skip
+# The fields that draw the world (the layout family) and the keys: the inner loop's functions
+# take the world and the key as arguments (``OnlineWorld``), so they never read these.
+WORLD_FIELDS = ("seed", "layouts")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,3 +192,10 @@ class OnlineConfig:
         inner loop (:func:`tljax.agents.online.make_online`, ``online_env``) is built from."""
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
         return self.replace(**{name: defaults[name] for name in OUTER_LOOP_FIELDS})
+
+    def inner_program(self) -> OnlineConfig:
+        """:meth:`inner_loop` with the fields of :data:`WORLD_FIELDS` at their defaults too:
+        what the inner loop's functions are built from (the world and the key are their
+        arguments, so one program serves every seed and layout family)."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        return self.inner_loop().replace(**{name: defaults[name] for name in WORLD_FIELDS})

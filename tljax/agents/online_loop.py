@@ -257,14 +257,16 @@ def run_online(
         if diff:
             raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
 
-    # The same functions as an earlier run's of this inner loop in this process: traced once.
-    program = programs.online_program(config, shield_config, truth)
+    # The same functions as an earlier run's of this inner loop in this process (any seed,
+    # layout family or truth of the same shapes: they are the world argument): traced once.
+    program = programs.online_program(config, shield_config)
     agent, chunk_fn = program.agent, program.chunk
+    world = programs.world(config, shield_config, truth)
     key = jax.random.key(config.seed)
-    state_shapes = jax.eval_shape(agent.init, key)
+    state_shapes = jax.eval_shape(agent.init, key, world)
     # When the state's types match these shapes (a fresh run), the compile below reuses the
     # chunk's trace.
-    ends_shapes = jax.eval_shape(chunk_fn, state_shapes, shield_params)[1]
+    ends_shapes = jax.eval_shape(chunk_fn, state_shapes, shield_params, world)[1]
     template = {"state": state_shapes, "ends": ends_shapes}
     ends = None  # the last chunk's report (numpy), whose first host.chunk_done are processed
     if resuming:
@@ -279,7 +281,7 @@ def run_online(
         rows, _ = _read_log(log_path, host.episodes)
     else:
         host, rows = HostState(), []
-        state = program.init(key)
+        state = program.init(key, world)
         os.makedirs(out_dir, exist_ok=True)
         if os.path.exists(log_path):
             os.remove(log_path)  # the log is remade from the episodes; answers are never removed
@@ -306,7 +308,7 @@ def run_online(
 
     t0 = time.perf_counter()
     try:
-        chunk = chunk_fn.lower(state, shield_params).compile()
+        chunk = chunk_fn.lower(state, shield_params, world).compile()
     except BaseException:
         oracle_impl.close()
         raise
@@ -340,10 +342,8 @@ def run_online(
         episode_actions = ends.actions[k, i, :length].astype(int).tolist()
         episode = Episode(
             episode=e, trace=trace, env_return=float(ends.ep_return[k, i]),
-            picture=lambda: ascii_episode(agent.env, agent.env_params, start_state,
-                                          episode_actions),
-            frames=lambda: episode_frames(agent.env, agent.env_params, start_state,
-                                          episode_actions),
+            picture=lambda: ascii_episode(env, env_params, start_state, episode_actions),
+            frames=lambda: episode_frames(env, env_params, start_state, episode_actions),
         )  # fmt: skip
         may_ask = uses_labels and (cap is None or host.asked_in_window < cap)
         asked, label = labeller.label(episode, host, may_ask, learned_mta)
@@ -392,7 +392,7 @@ def run_online(
                 if host.episodes >= config.episodes:
                     break
                 c0 = time.perf_counter()
-                state, ends = chunk(state, shield_params)
+                state, ends = chunk(state, shield_params, world)
                 ends = jax.tree.map(np.asarray, ends)
                 host.chunk_s += time.perf_counter() - c0
                 host.chunks += 1

@@ -1,6 +1,6 @@
 """The online phase's pytrees: the stored transition, the running episodes, the inner loop's
-carry, what an iteration reports, and the functions :func:`tljax.agents.online.make_online`
-builds."""
+carry, what an iteration reports, the world a run acts in, and the functions
+:func:`tljax.agents.online.make_online` builds."""
 
 from __future__ import annotations
 
@@ -127,16 +127,31 @@ class EpisodeEnd(struct.PyTreeNode):
     epsilon: jax.Array
 
 
+class OnlineWorld(struct.PyTreeNode):
+    """What one online run acts in, an argument of the inner loop's functions (not closed over,
+    so one compiled program serves every seed, layout family and true constraint of a shape).
+
+    Attributes:
+        env_params: the env's params (the layout family drawn from the seed,
+            :func:`tljax.agents.online.online_env`).
+        truth: the true constraint, ``paths int8[Pt, D]`` (pointers 0), for judging violations
+            only (the agent never reads it).
+    """
+
+    env_params: Any
+    truth: TaskState
+
+
 class OnlineAgent(NamedTuple):
     """Pure functions built by :func:`make_online`.
 
     Attributes:
         config: the config.
         network: ``Q_R``'s flax module.
-        env, env_params: the online world (the layout family in ``env_params``).
-        init: ``key -> OnlineState`` (no ``phi_hat``; ``known`` starts with the truth).
-        step: ``(OnlineState, shield_params) -> (OnlineState, EpisodeEnd)``.
-        make_chunk: ``size -> chunk``, ``chunk(state, shield_params) -> (state,
+        env: the online env (its params are in the :class:`OnlineWorld`).
+        init: ``(key, world) -> OnlineState`` (no ``phi_hat``; ``known`` starts with the truth).
+        step: ``(OnlineState, shield_params, world) -> (OnlineState, EpisodeEnd)``.
+        make_chunk: ``size -> chunk``, ``chunk(state, shield_params, world) -> (state,
             EpisodeEnd[size])``, a scan of ``step``.
         set_constraint: ``(state, paths int8[P, D], active bool[]) -> state``.
     """
@@ -144,7 +159,6 @@ class OnlineAgent(NamedTuple):
     config: OnlineConfig
     network: RewardQNetwork
     env: Any
-    env_params: Any
     init: Any
     step: Any
     make_chunk: Any

@@ -5,7 +5,8 @@ Tracing and lowering a training chunk takes seconds (the tests' tiny pre-trainin
 the compile after them. ``jax.jit`` skips all three when it is handed a function object it has
 already traced for the same shapes, so ``pretrain`` and ``run_online`` take their functions from
 the caches here: a run whose config equals an earlier run's in the same process (a resume after
-a stop, an online run that differs only in its outer loop's fields) gets the same objects and
+a stop; an online run that differs only in its outer loop's fields, its seed, its layout family
+or its true constraint, which are arguments of the online program) gets the same objects and
 does not trace its programs again. Everything cached is a pure function or an immutable array, so
 sharing it changes no result; a cache holds the few configs used last (``maxsize``).
 
@@ -22,6 +23,7 @@ import jax
 from tljax.agents.config import PretrainConfig
 from tljax.agents.online import OnlineAgent, make_online, online_env
 from tljax.agents.online_config import OnlineConfig
+from tljax.agents.online_types import OnlineWorld
 from tljax.agents.policy import build_network
 from tljax.agents.pretrain import Trainer, make_train
 from tljax.logic import MTA, encode
@@ -48,44 +50,46 @@ def _online_world(config: OnlineConfig, shield_config: PretrainConfig) -> tuple[
     return online_env(config, shield_config)
 
 
+def world(config: OnlineConfig, shield_config: PretrainConfig, truth: MTA) -> OnlineWorld:
+    """The world of an online run: :func:`online_world`'s params and the true constraint,
+    encoded at the shield's depth."""
+    _, env_params = online_world(config, shield_config)
+    truth_task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
+    return OnlineWorld(env_params=env_params, truth=truth_task)
+
+
 class OnlineProgram(NamedTuple):
-    """What :func:`tljax.agents.online_loop.run_online` runs, jitted.
+    """What :func:`tljax.agents.online_loop.run_online` runs, jitted; each function takes the
+    run's :func:`world` as its last argument.
 
     Attributes:
-        env, env_params: the online world (:func:`online_world`).
         agent: the inner loop's functions (:func:`tljax.agents.online.make_online`).
         chunk: ``jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0)``.
         init: ``jax.jit(agent.init)``.
         set_constraint: ``jax.jit(agent.set_constraint)``.
     """
 
-    env: Any
-    env_params: Any
     agent: OnlineAgent
     chunk: Any
     init: Any
     set_constraint: Any
 
 
-def online_program(
-    config: OnlineConfig, shield_config: PretrainConfig, truth: MTA
-) -> OnlineProgram:
-    """The inner loop of an online run under a shield trained with ``shield_config``, judging
-    violations by the true constraint ``truth``; built once per shield config, truth and
-    ``config.inner_loop()`` (the outer loop's fields take no part)."""
-    return _online_program(config.inner_loop(), shield_config, truth)
+def online_program(config: OnlineConfig, shield_config: PretrainConfig) -> OnlineProgram:
+    """The inner loop of online runs under a shield trained with ``shield_config``; built once
+    per shield config and ``config.inner_program()`` (the outer loop's fields, the seed and the
+    layout family take no part). ``jax.jit`` compiles its functions once per shape of the
+    world (the number of paths of the truth, whether there is a layout pool)."""
+    return _online_program(config.inner_program(), shield_config)
 
 
 @functools.lru_cache(maxsize=8)
-def _online_program(
-    config: OnlineConfig, shield_config: PretrainConfig, truth: MTA
-) -> OnlineProgram:
-    env, env_params = _online_world(config, shield_config)
+def _online_program(config: OnlineConfig, shield_config: PretrainConfig) -> OnlineProgram:
+    env, _ = _online_world(config, shield_config)
     network = build_network(shield_config, int(env.num_actions), int(env.num_letters))
-    truth_task = encode(truth, max_paths=len(truth.paths), max_depth=shield_config.max_depth)
-    agent = make_online(config, network, shield_config, truth_task, env, env_params)
+    agent = make_online(config, network, shield_config, env)
     return OnlineProgram(
-        env=env, env_params=env_params, agent=agent,
+        agent=agent,
         chunk=jax.jit(agent.make_chunk(config.chunk_iterations), donate_argnums=0),
         init=jax.jit(agent.init), set_constraint=jax.jit(agent.set_constraint),
     )  # fmt: skip
