@@ -190,12 +190,14 @@ class OnlineConfig:
     def inner_loop(self) -> OnlineConfig:
         """This config with the fields of :data:`OUTER_LOOP_FIELDS` at their defaults: what the
         inner loop (:func:`tljax.agents.online.make_online`, ``online_env``) is built from."""
-        defaults = {f.name: f.default for f in dataclasses.fields(self)}
-        return self.replace(**{name: defaults[name] for name in OUTER_LOOP_FIELDS})
+        return self._at_defaults(OUTER_LOOP_FIELDS)
 
     def inner_program(self) -> OnlineConfig:
         """:meth:`inner_loop` with the fields of :data:`WORLD_FIELDS` at their defaults too:
         what the inner loop's functions are built from (the world and the key are their
         arguments, so one program serves every seed and layout family)."""
+        return self._at_defaults(OUTER_LOOP_FIELDS + WORLD_FIELDS)
+
+    def _at_defaults(self, names: tuple[str, ...]) -> OnlineConfig:
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
-        return self.inner_loop().replace(**{name: defaults[name] for name in WORLD_FIELDS})
+        return self.replace(**{name: defaults[name] for name in names})
