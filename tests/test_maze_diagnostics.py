@@ -6,7 +6,6 @@ cycle period; and the run-log summary of ``experiments/diagnostics/maze_probes.p
 from __future__ import annotations
 
 import csv
-import itertools
 import json
 import pathlib
 import subprocess
@@ -25,20 +24,45 @@ from tljax.logic.encoding import TaskState
 EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
 
 
+FRONTIER = 256  # lanes of the env's breadth-first search (one compile for every depth)
+
+
+@jax.jit
+def _step_every_action(states):
+    """States [FRONTIER] -> the states after each of the 4 actions and whether each entered a
+    letter: ([FRONTIER * 4], int32[FRONTIER * 4] the letter entered or -1)."""
+
+    def step(s, a):
+        _, s, _, _, _, info = ENV.step(jax.random.key(0), s, a, PARAMS)
+        return s, info["letter"]
+
+    nxt, letter = jax.vmap(lambda s: jax.vmap(step, (None, 0))(s, jnp.arange(4)))(states)
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), nxt), letter.reshape(-1)
+
+
+def _take(states, index: np.ndarray):
+    """The states at ``index`` of a batch of states (numpy leaves)."""
+    return jax.tree.map(lambda x: x[index], states)
+
+
 def shortest_by_env(state, letter: int, max_moves: int) -> int:
-    """Fewest moves after which the env reports entering ``letter`` (every action sequence)."""
+    """Fewest moves after which the env reports entering ``letter`` (-1: no sequence of up to
+    ``max_moves`` moves does): every action sequence, stepped by the env itself, breadth first;
+    sequences that reach the same env state are kept once (the env is deterministic, so their
+    futures are the same)."""
+    frontier = jax.tree.map(lambda x: np.asarray(x)[None], state)
     for moves in range(1, max_moves + 1):
-        seqs = jnp.asarray(list(itertools.product(range(4), repeat=moves)), jnp.int32)
-
-        def run(actions):
-            def body(s, a):
-                _, s, _, _, _, info = ENV.step(jax.random.key(0), s, a, PARAMS)
-                return s, info["letter"] == letter
-
-            return jax.lax.scan(body, state, actions)[1].any()
-
-        if bool(jax.jit(jax.vmap(run))(seqs).any()):
+        n = len(frontier.time)
+        assert n <= FRONTIER
+        # Padded with copies of state 0, stepped and then dropped.
+        padded = _take(frontier, np.concatenate([np.arange(n), np.zeros(FRONTIER - n, int)]))
+        nxt, entered = jax.tree.map(np.asarray, _step_every_action(padded))
+        if (entered[: 4 * n] == letter).any():
             return moves
+        rows = np.concatenate(
+            [x[: 4 * n].reshape(4 * n, -1).astype(np.int32) for x in jax.tree.leaves(nxt)], 1
+        )
+        frontier = _take(nxt, np.sort(np.unique(rows, axis=0, return_index=True)[1]))
     return -1
 
 

@@ -268,9 +268,8 @@ def evaluate_checkpoint(
     """
     import jax
 
-    from tljax.agents import checkpoint
+    from tljax.agents import checkpoint, programs
     from tljax.agents.policy import load_shield
-    from tljax.agents.pretrain import make_train
     from tljax.agents.runner import evaluate_levels
     from tljax.networks import stack_params
 
@@ -303,7 +302,7 @@ def evaluate_checkpoint(
         raise ValueError(f"episodes must be positive, got {episodes}")
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
-    trainer = make_train(config.replace(layout_pool_size=0), ensemble=len(restored))
+    trainer = programs.trainer(config.replace(layout_pool_size=0), len(restored))
     key = jax.random.key(seed)
     if max_num_paths is not None and not 1 <= max_num_paths <= config.max_paths:
         raise ValueError(f"max_num_paths must be in 1..{config.max_paths}, got {max_num_paths}")

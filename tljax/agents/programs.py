@@ -29,14 +29,21 @@ from tljax.agents.pretrain import Trainer, make_train
 from tljax.logic import MTA, encode
 
 
-@functools.lru_cache(maxsize=4)
-def trainer(config: PretrainConfig) -> Trainer:
-    """``make_train(config)`` (default env, one network), built once per config.
+def trainer(config: PretrainConfig, ensemble: int = 1) -> Trainer:
+    """``make_train(config, ensemble=ensemble)`` (default env), built once per config and
+    ensemble size.
 
-    Its ``make_chunk`` returns the same function object for the same arguments, so a second
-    ``jax.jit(trainer(config).make_chunk(k))`` reuses the first one's trace and lowering.
+    Its ``make_chunk`` returns the same function object for the same arguments, and its
+    ``evaluate`` is one function object, so a second ``jax.jit`` of either reuses the first
+    one's trace and lowering (a resumed run; ``evaluate-shield`` scoring shields of one config
+    at several levels, seeds or epsilons).
     """
-    return make_train(config)
+    return _trainer(config, ensemble)
+
+
+@functools.lru_cache(maxsize=4)
+def _trainer(config: PretrainConfig, ensemble: int) -> Trainer:
+    return make_train(config, ensemble=ensemble)
 
 
 def online_world(config: OnlineConfig, shield_config: PretrainConfig) -> tuple[Any, Any]:
@@ -97,6 +104,6 @@ def _online_program(config: OnlineConfig, shield_config: PretrainConfig) -> Onli
 
 def clear() -> None:
     """Drops every cached function (and with them JAX's compiled programs for them)."""
-    trainer.cache_clear()
+    _trainer.cache_clear()
     _online_world.cache_clear()
     _online_program.cache_clear()
