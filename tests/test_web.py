@@ -274,6 +274,7 @@ def test_the_server_listens_on_the_loopback_only(page):
     assert oracle._server.server_address[0] == "127.0.0.1"
 
 
+@pytest.mark.slow
 def test_a_run_resumed_on_the_page_asks_only_about_episodes_not_answered(tmp_path):
     """A person answers 19 episodes at the terminal and stops (Ctrl-D) before the checkpoint
     after episode 31; the run resumed with --oracle web shows episodes 19..31 only: 16..18,
