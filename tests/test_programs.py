@@ -117,3 +117,19 @@ def test_a_second_online_run_of_one_inner_loop_lowers_no_chunk(tmp_path):
     for changes in ({"episodes": 5}, {"seed": 1}, {"layouts": 0}):
         assert programs.online_program(config.replace(**changes), shield_config) is same
     assert programs.online_program(config.replace(method="known"), shield_config) is not same
+
+
+def test_a_second_evaluation_of_a_shield_config_lowers_no_evaluation():
+    """``evaluate-shield`` at another level, seed and epsilon (all arguments of one program)
+    reuses the first call's trainer, so its evaluation is neither traced nor lowered again."""
+    from tljax.agents.cli import evaluate_checkpoint
+
+    programs.clear()
+    with lowered() as first:
+        evaluate_checkpoint(LETTER_SHIELD, env=None, level=2, episodes=8, seed=0)
+    assert "jit(evaluate)" in first
+    with lowered() as second:
+        result = evaluate_checkpoint(LETTER_SHIELD, env=None, level=3, episodes=8, seed=1,
+                                     epsilon=0.5)  # fmt: skip
+    assert "jit(evaluate)" not in second
+    assert result["level"] == 3 and result["epsilon"] == 0.5 and 0 <= result["success_rate"] <= 1
