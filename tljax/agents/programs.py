@@ -92,7 +92,7 @@ def online_program(config: OnlineConfig, shield_config: PretrainConfig) -> Onlin
 
 @functools.lru_cache(maxsize=8)
 def _online_program(config: OnlineConfig, shield_config: PretrainConfig) -> OnlineProgram:
-    env, _ = _online_world(config, shield_config)
+    env, _ = online_env(config.replace(layouts=0), shield_config)  # the env only: no pool drawn
     network = build_network(shield_config, int(env.num_actions), int(env.num_letters))
     agent = make_online(config, network, shield_config, env)
     return OnlineProgram(
