@@ -109,6 +109,38 @@ def test_pretrain_resume_skips_a_damaged_newest_checkpoint_and_ends_where_it_wou
 
 
 @pytest.mark.slow
+def test_pretrain_saves_every_checkpoint_every_chunks_and_resumes_from_the_last_save(tmp_path):
+    """A run that died after chunks it had not saved goes on from the save before them, trims
+    the log to it, and ends where the unbroken run ended."""
+    import csv
+
+    from shield_tiny import CHUNK, TINY
+
+    from tljax.agents.runner import pretrain
+
+    config = TINY.replace(total_iterations=5 * CHUNK, checkpoint_every=3)
+    out = tmp_path / "run"
+    whole = pretrain(config, str(out), progress=False, final_episodes=8)
+    ckpt = out / "checkpoints"
+    # Saved after chunk 3 and after the last, chunk 5 (orbax keeps the newest two).
+    assert sorted(int(name) for name in os.listdir(ckpt) if name.isdigit()) == [
+        3 * CHUNK, 5 * CHUNK
+    ]  # fmt: skip
+    unbroken, _ = checkpoint.restore_params(str(ckpt))
+    shutil.rmtree(ckpt / str(5 * CHUNK))  # as if killed after chunks 4 and 5, before a save
+    again = pretrain(config, str(out), resume=True, progress=False, final_episodes=8)
+    assert again["iterations"] == 5 * CHUNK
+    assert again["success_per_level"] == whole["success_per_level"]
+    resumed, _ = checkpoint.restore_params(str(ckpt))
+    for a, b in zip(jax.tree.leaves(unbroken), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with open(out / "log.csv", newline="") as f:
+        assert [int(row["iteration"]) for row in csv.DictReader(f)] == [
+            CHUNK * i for i in range(1, 6)
+        ]  # fmt: skip
+
+
+@pytest.mark.slow
 def test_pretrain_survives_sigkills_mid_chunk_and_mid_save(tmp_path):
     """The user's script: 5 SIGKILLs of ``python -m tljax pretrain`` (about 3 min)."""
     script = os.path.join(os.path.dirname(__file__), "..", "experiments", "crash_resume.py")

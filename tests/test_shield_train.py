@@ -142,6 +142,8 @@ def test_config_validation():
         TINY.replace(loss="l1")
     with pytest.raises(ValueError, match="n_step"):
         TINY.replace(n_step=0)
+    with pytest.raises(ValueError, match="'checkpoint_every' must be positive"):
+        TINY.replace(checkpoint_every=0)
     with pytest.raises(ValueError, match="'n_step' .* exceeds max_episode_steps"):
         TINY.replace(n_step=TINY.max_episode_steps + 1)
     with pytest.raises(ValueError, match="unknown config field"):

@@ -63,6 +63,7 @@ def test_spec_members_are_the_grid_times_the_zip():
     [
         ({"grid": {"num_envs": [8, 16]}}, "'num_envs' cannot be swept: it changes the train"),
         ({"grid": {"eval_every": [10, 20]}}, "'eval_every' cannot be swept: it is the schedule"),
+        ({"zip": {"checkpoint_every": [1, 2]}}, "'checkpoint_every' cannot be swept: it is the"),
         ({"zip": {"loss": ["bce", "mse"]}}, "'loss' cannot be swept: it fixes the compiled"),
         ({"grid": {"learning_rat": [1e-3]}}, "unknown config field 'learning_rat'"),
         ({"grid": {"gamma": []}}, "'gamma' needs a non-empty list"),
@@ -325,6 +326,23 @@ def test_two_processes_resume_and_match_one(whole, tmp_path):
     _two_processes([*common, "--total-iterations", str(CHUNK)], tmp_path)
     _two_processes([*common, "--total-iterations", str(2 * CHUNK), "--resume"], tmp_path)
     _assert_matches_one_process(out, whole)
+
+
+@pytest.mark.slow
+def test_a_sweep_saves_every_checkpoint_every_chunks_and_after_the_last(whole, tmp_path):
+    """With ``checkpoint_every`` 3, a sweep of two chunks saves after the second alone, and its
+    log and member shields are those of the sweep that saved after each chunk."""
+    _, whole = whole
+    out = str(tmp_path / "sparse")
+    spec = parse_spec(SPEC, {"total_iterations": 2 * CHUNK, "checkpoint_every": 3})
+    run_sweep(spec, out, progress=False, final_episodes=32)
+    steps = sorted(int(n) for n in os.listdir(os.path.join(out, "checkpoints")) if n.isdigit())
+    assert steps == [2 * CHUNK]
+    assert _log_rows(out) == _log_rows(whole)
+    for i in range(2):
+        a, _ = checkpoint.restore_params(os.path.join(whole, "members", str(i)))
+        b, _ = checkpoint.restore_params(os.path.join(out, "members", str(i)))
+        chex.assert_trees_all_equal(a, b)
 
 
 def test_shipped_sweep_specs_parse():

@@ -103,6 +103,9 @@ class PretrainConfig:
     # Host loop (does not change the result of an iteration).
     total_iterations: int = 200_000
     chunk_iterations: int = 250
+    # Chunks between orbax checkpoints; the run's last chunk is always saved. A Letter
+    # checkpoint takes about 0.4 s to write on 2 cores, a tenth of a 250-iteration chunk.
+    checkpoint_every: int = 1
     minutes: float | None = 27.0  # + compile and final evaluation: about 30 min in all
     # Early stop: once the mean of the last target_window logged in-loop evaluations at the top
     # level in the mixed phase reaches target_success, training ends (the final evaluation then
@@ -118,7 +121,8 @@ class PretrainConfig:
         positive = (
             "num_envs", "max_episode_steps", "max_paths", "max_depth", "buffer_capacity",
             "batch_size", "updates_per_iteration", "n_step", "eval_every", "eval_episodes",
-            "chunk_iterations", "top_level", "features", "obs_features", "hidden", "gnn_rounds",
+            "chunk_iterations", "checkpoint_every", "top_level", "features", "obs_features",
+            "hidden", "gnn_rounds",
         )  # fmt: skip
         for name in positive:
             if int(getattr(self, name)) <= 0:

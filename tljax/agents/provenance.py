@@ -27,7 +27,8 @@ from tljax.networks.shield import PATH_ENCODER_ALIASES
 
 # Fields that only steer the host loop: a resumed run may change them freely.
 HOST_ONLY_FIELDS = (
-    "total_iterations", "chunk_iterations", "minutes", "target_success", "target_window",
+    "total_iterations", "chunk_iterations", "checkpoint_every", "minutes", "target_success",
+    "target_window",
 )  # fmt: skip
 
 

@@ -108,7 +108,8 @@ def pretrain(
     final_episodes: int = 500,
     devices: int = 1,
 ) -> dict[str, Any]:
-    """Trains a shield, checkpointing into ``out_dir`` after every chunk.
+    """Trains a shield, checkpointing into ``out_dir`` every ``config.checkpoint_every`` chunks
+    and after the last.
 
     Stops at ``config.total_iterations`` or after
     ``config.minutes`` of training wall-clock (checked after each chunk; None = no limit), then
@@ -230,6 +231,7 @@ def pretrain(
         writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         if new_log:
             writer.writeheader()
+        chunks = 0
         while int(state.iteration) < total and not stopped_early:
             c0 = time.perf_counter()
             n = min(k, total - int(state.iteration))
@@ -239,8 +241,14 @@ def pretrain(
             row = chunk_row(metrics, state, wall_before + now - start, now - c0, config)
             writer.writerow(row)
             f.flush()
-            meta = {"config": config.to_dict(), "level": int(state.level), **origin}
-            checkpoint.save(ckpt_dir, state, meta)
+            scores += target_scores([row], config)
+            stopped_early = target_reached(scores, config)
+            over_budget = config.minutes is not None and now - start > 60.0 * config.minutes
+            chunks += 1
+            last = over_budget or stopped_early or int(state.iteration) >= total
+            if last or chunks % config.checkpoint_every == 0:  # a resume trims the log to it
+                meta = {"config": config.to_dict(), "level": int(state.level), **origin}
+                checkpoint.save(ckpt_dir, state, meta)
             bar.update(min(round(now - start), bar.total) - bar.n if timed else n)
             postfix = {"level": row["level"], "eval": f"{float(state.last_eval):.2f}"}
             if timed:
@@ -251,9 +259,7 @@ def pretrain(
                 **postfix, train=f"{row['train_success']:.2f}",
                 steps_s=f"{row['env_steps_per_s']:.0f}",
             )  # fmt: skip
-            scores += target_scores([row], config)
-            stopped_early = target_reached(scores, config)
-            if config.minutes is not None and now - start > 60.0 * config.minutes:
+            if over_budget:
                 break
     bar.close()
     train_s = time.perf_counter() - start

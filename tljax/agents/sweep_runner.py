@@ -154,6 +154,7 @@ def run_sweep(
         return base.target_success is not None and all(i is not None for i in first_at_target)
 
     start = time.perf_counter()
+    chunks = 0
     while iteration < total and not all_reached():
         c0 = time.perf_counter()
         n = min(k, total - iteration)
@@ -165,12 +166,16 @@ def run_sweep(
         iteration = int(counters["iteration"][0])
         if primary:
             _append_rows(log_path, rows)
-        meta = {"config": base.to_dict(), "sweep": _spec_meta(spec)}
-        checkpoint.save_tree(ckpt_dir, state, meta, iteration)
         for i, row in enumerate(rows):
             scores[i] += target_scores([row], spec.configs[i])
             if first_at_target[i] is None and target_reached(scores[i], spec.configs[i]):
                 first_at_target[i] = iteration
+        over_budget = distributed.agree(timed and now - start > 60.0 * base.minutes)
+        chunks += 1
+        last = over_budget or all_reached() or iteration >= total
+        if last or chunks % base.checkpoint_every == 0:  # every process saves its shards
+            meta = {"config": base.to_dict(), "sweep": _spec_meta(spec)}
+            checkpoint.save_tree(ckpt_dir, state, meta, iteration)
         bar.update(min(round(now - start), bar.total) - bar.n if timed else n)
         evals, levels = counters["last_eval"], counters["level"]
         bar.set_postfix(
@@ -179,7 +184,7 @@ def run_sweep(
             steps_s=f"{sum(r['env_steps_per_s'] for r in rows):.0f}",
             **({"it": f"{iteration}/{total}"} if timed else {}),
         )  # fmt: skip
-        if distributed.agree(timed and now - start > 60.0 * base.minutes):
+        if over_budget:
             break
     bar.close()
     train_s = time.perf_counter() - start

@@ -40,7 +40,8 @@ SHAPE_FIELDS = (
 # Fields every member must share because the loop's schedule is one for all (the update and
 # evaluation conditionals stay conditionals only with a shared iteration and predicate).
 SCHEDULE_FIELDS = (
-    "learning_starts", "eval_every", "chunk_iterations", "total_iterations", "minutes",
+    "learning_starts", "eval_every", "chunk_iterations", "checkpoint_every", "total_iterations",
+    "minutes",
 )  # fmt: skip
 SPEC_KEYS = ("env", "preset", "base", "grid", "zip")
 
