@@ -32,7 +32,7 @@ TINY = {
     "epsilon_decay_iterations": 300, "her_episodes_per_iteration": 2, "features": 16,
     "obs_features": 32, "hidden": 32, "eval_every": 50, "eval_episodes": 64,
     "lower_level_fraction": 0.0, "total_iterations": 400, "chunk_iterations": 25,
-    "minutes": None,
+    "checkpoint_every": 1, "minutes": None,  # a save after every chunk: the kills aim at saves
 }  # fmt: skip
 
 
