@@ -69,7 +69,8 @@ def run_sweep(
     progress: bool = True,
     final_episodes: int = 500,
 ) -> dict[str, Any]:
-    """Trains every member of ``spec`` together, checkpointing into ``out_dir`` after each chunk.
+    """Trains every member of ``spec`` together, checkpointing into ``out_dir`` every
+    ``checkpoint_every`` chunks of the base config and after the last.
 
     The budget is the base config's (``total_iterations``, ``minutes``), shared by all members.
     With ``target_success`` set, the sweep ends once every member has reached it (members that
