@@ -215,7 +215,8 @@ def main(argv=None) -> int:
                         help="train on the labels the exact tests imply too (clean labels)")
     parser.add_argument("--learner", default="tlnn", choices=LEARNERS,
                         help="the outer loop's learner: the TLNN, or the exact ILP")
-    parser.add_argument("--refit-every", type=int, default=50)
+    parser.add_argument("--refit-every", type=int, default=None,
+                        help="episodes per refit (default 50 with --query all, else 10)")
     parser.add_argument("--tag", default="default", help="names this set of runs")
     parser.add_argument("--work", default="runs/online-experiment", help="the runs' dirs")
     parser.add_argument("--results", default="experiments/results/online")

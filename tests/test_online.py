@@ -632,6 +632,23 @@ def test_cli_rejects_bad_counts(tmp_path, capsys, args):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("args", "refit_every"),
+    [([], 50), (["--query", "uncertain"], 10), (["--query", "committee"], 10),
+     (["--query", "occam", "--refit-every", "50"], 50), (["--refit-every", "7"], 7)],
+)  # fmt: skip
+def test_the_refit_cadence_defaults_by_query_mode(tmp_path, monkeypatch, args, refit_every):
+    seen = []
+    monkeypatch.setattr(
+        "tljax.agents.online_loop.run_online", lambda config, *a, **k: seen.append(config) or {}
+    )
+    argv, _ = online(tmp_path, "--shield", LETTER_SHIELD)
+    assert main(argv + args) == 0
+    assert [config.refit_every for config in seen] == [refit_every]
+    query = args[1] if args[:1] == ["--query"] else "all"
+    assert OnlineConfig(query=query).refit_every == (50 if query == "all" else 10)
+
+
 @pytest.mark.parametrize(("value", "message"), [("1.5", "must be in [0, 1]"),
                                                 ("-0.1", "must be in [0, 1]"),
                                                 ("some", "expected a number")])  # fmt: skip

@@ -78,12 +78,13 @@ def test_the_inner_loop_reads_no_field_of_the_outer_loop_or_the_world():
 def test_inner_loop_keeps_the_inner_fields_and_resets_the_outer_ones():
     config = LETTER.replace(method="known", **OUTER_MOVED[0], layouts=3)
     inner, program = config.inner_loop(), config.inner_program()
+    default = OnlineConfig()  # its defaults resolved (refit_every from the query)
     for field in dataclasses.fields(OnlineConfig):
         name = field.name
-        expected = field.default if name in OUTER_LOOP_FIELDS else getattr(config, name)
+        expected = getattr(default if name in OUTER_LOOP_FIELDS else config, name)
         assert getattr(inner, name) == expected, name
         if name in WORLD_FIELDS:
-            expected = field.default
+            expected = getattr(default, name)
         assert getattr(program, name) == expected, name
 
 

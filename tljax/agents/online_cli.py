@@ -80,8 +80,9 @@ def register(subparsers) -> None:
                    help="the labelling page's port on 127.0.0.1 (--oracle web; 0: any free one)")
     p.add_argument("--label-noise", type=float, default=0.0,
                    help="the simulated oracle's flip rate (declared to the learner too)")
-    p.add_argument("--refit-every", type=_count(1), default=50,
-                   help="episodes answered (or settled, by a selective --query) per refit")
+    p.add_argument("--refit-every", type=_count(1), default=None,
+                   help="episodes answered (or settled, by a selective --query) per refit "
+                        "(default 50 with --query all, 10 with a selective --query)")
     p.add_argument("--max-labels-per-refit", type=_count(1), default=None,
                    help="questions asked per refit window (default: every episode)")
     p.add_argument("--query", choices=QUERY_MODES, default="all",

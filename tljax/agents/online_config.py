@@ -12,6 +12,11 @@ LEARNERS = ("tlnn", "ilp")
 QUERY_MODES = ("all", "uncertain", "occam", "committee")  # see tljax.feedback.query
 BIASED_MODES = ("occam", "committee")  # settle by the learner's bias, so they audit
 AUDIT_SCHEDULES = ("fixed", "harmonic")
+# Episodes per refit when ``refit_every`` is not given: Figure 6's 50 when every episode is
+# asked; 10 for a selective --query, whose answers come rarely and whose distrust windows last
+# ``refit_every`` open episodes (at 50 the committee lost equivalence that asking all kept,
+# experiments/results/online/README.md).
+REFIT_EVERY = {"all": 50, "uncertain": 10, "occam": 10, "committee": 10}
 
 # Fields that only steer the host loop or the labelling: a resumed run may change them freely.
 ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
@@ -75,7 +80,9 @@ class OnlineConfig:
     chunk_iterations: int = 64
     # Outer loop.
     episodes: int = 3000
-    refit_every: int = 50  # episodes answered (or settled, by a selective --query) per refit
+    # Episodes answered (or settled, by a selective --query) per refit; None (the default):
+    # REFIT_EVERY[query], resolved here, so a replace(query=...) keeps the resolved value.
+    refit_every: int | None = None
     learner: str = "tlnn"
     # The longest path the learner may use; a refit costs ~ |letters|^depth (3000 Letter traces:
     # 0.17 s at depth 3, 9.3 s at depth 5, benchmarks/online.py).
@@ -116,6 +123,12 @@ class OnlineConfig:
                 f"config field 'learner' must be one of {LEARNERS}, got {self.learner!r}"
             )
         object.__setattr__(self, "conv_strides", checked_strides(self.conv_strides))
+        if self.query not in QUERY_MODES:
+            raise ValueError(
+                f"config field 'query' must be one of {QUERY_MODES}, got {self.query!r}"
+            )
+        if self.refit_every is None:
+            object.__setattr__(self, "refit_every", REFIT_EVERY[self.query])
         positive = (
             "num_envs", "max_episode_steps", "max_paths", "buffer_capacity", "batch_size",
             "updates_per_iteration", "epsilon_decay_iterations", "obs_features", "hidden",
@@ -136,10 +149,6 @@ class OnlineConfig:
                 raise ValueError(
                     f"config field {name!r} must be a positive int or None, got {cap!r}"
                 )
-        if self.query not in QUERY_MODES:
-            raise ValueError(
-                f"config field 'query' must be one of {QUERY_MODES}, got {self.query!r}"
-            )
         for name in ("learning_rate", "max_grad_norm", "shaping_scale", "committee_noise"):
             if not getattr(self, name) > 0:
                 value = getattr(self, name)
