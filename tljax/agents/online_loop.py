@@ -21,7 +21,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +31,7 @@ from tljax.agents import checkpoint, programs
 from tljax.agents.online_config import BIASED_MODES, ONLINE_HOST_FIELDS, OnlineConfig
 from tljax.agents.online_labels import PERSON_ORACLES, Labeller, make_oracle, parse_oracle
 from tljax.agents.online_refit import parse_constraint, refit
+from tljax.agents.online_types import OnlineWorld
 from tljax.agents.policy import load_shield
 from tljax.feedback import (
     Episode,
@@ -168,6 +169,331 @@ def _read_log(path: str, episodes: int) -> tuple[list[dict], float]:
     return rows, float(rows[-1]["wall_s"]) if rows else 0.0
 
 
+
+class _Inputs(NamedTuple):
+    """A run's inputs, checked before anything is compiled or written (:func:`_check_inputs`).
+
+    Attributes:
+        shield_params: the frozen shield's parameters.
+        shield_config: the config it was trained with.
+        env: the online env.
+        env_params: its layout family.
+        alphabet: the env's letters.
+        truth: the true constraint (the oracle's).
+        oracle: the oracle, None for the web oracle (its server starts once the inputs pass).
+        records: the labels file's records so far.
+        run_meta: what a resumed run must share with its checkpoints (config, shield,
+            constraint, oracle).
+        resuming: whether the run continues from a checkpoint.
+        skipped: ``(step, reason)`` of damaged checkpoints the checks set aside.
+        ckpt_dir: where the run's orbax checkpoints go.
+        labels_path: its labels file (``labels.jsonl``).
+        log_path: its log (``log.csv``, one row per episode).
+    """
+
+    shield_params: Any
+    shield_config: Any
+    env: Any
+    env_params: Any
+    alphabet: str
+    truth: MTA
+    oracle: Any
+    records: list
+    run_meta: dict[str, Any]
+    resuming: bool
+    skipped: list[tuple[int, str]]
+    ckpt_dir: str
+    labels_path: str
+    log_path: str
+
+
+def _check_inputs(config: OnlineConfig, shield_dir: str, constraint: str, out_dir: str,
+                  oracle: str, resume: bool, input_fn: Callable[[str], str] | None) -> _Inputs:
+    """Loads the shield and checks everything :func:`run_online` is given (ValueError)."""
+    kind, oracle_path = parse_oracle(oracle)
+    _, shield_params, shield_config = load_shield(shield_dir)
+    if config.env != shield_config.env:
+        raise ValueError(
+            f"--shield {shield_dir!r} was trained on {shield_config.env!r}, not on {config.env!r}"
+        )
+    if config.learner_max_depth > shield_config.max_depth:
+        raise ValueError(
+            f"config field 'learner_max_depth' ({config.learner_max_depth}) exceeds the shield's "
+            f"max_depth ({shield_config.max_depth})"
+        )
+    env, env_params = programs.online_world(config, shield_config)
+    alphabet = ALPHABET[: int(env.num_letters)]
+    truth = parse_constraint(
+        constraint, alphabet, config.max_paths, shield_config.max_depth, env, env_params
+    )
+    # A bad labels file is a ValueError here, before anything is written; the web oracle's
+    # server starts only once the run's input has been checked.
+    oracle_impl = None
+    if kind != "web":
+        oracle_impl = make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    labels_path = os.path.join(out_dir, "labels.jsonl")
+    has_checkpoint = checkpoint.latest_step(ckpt_dir) is not None
+    if not resume and (has_checkpoint or os.path.exists(labels_path)):
+        raise ValueError(
+            f"{out_dir} already holds an online run (checkpoints or labels.jsonl): pass --resume "
+            "to continue it and reuse its answers, or choose another --out"
+        )
+    records = read_labels(labels_path, alphabet)  # [] without a file; bad lines: ValueError
+    run_meta = {
+        "config": config.to_dict(), "shield": os.path.normpath(shield_dir),
+        "constraint": str(truth), "oracle": oracle,
+    }  # fmt: skip
+    resuming = resume and has_checkpoint
+    skipped: list[tuple[int, str]] = []
+    if resuming:  # a damaged newest checkpoint is set aside; the checks read the next one
+        meta, _, skipped = checkpoint.restore_newest(
+            ckpt_dir, lambda step: checkpoint.read_meta(ckpt_dir, step)
+        )
+        for field in ("shield", "constraint", "oracle"):
+            same_person = field == "oracle" and {meta[field], oracle} <= set(PERSON_ORACLES)
+            if meta[field] != run_meta[field] and not same_person:
+                raise ValueError(
+                    f"--resume: the run in {out_dir} has {field} {meta[field]!r}, not "
+                    f"{run_meta[field]!r}"
+                )
+        diff = online_config_diff(config, meta["config"])
+        if diff:
+            raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
+    return _Inputs(
+        shield_params=shield_params, shield_config=shield_config, env=env, env_params=env_params,
+        alphabet=alphabet, truth=truth, oracle=oracle_impl, records=records, run_meta=run_meta,
+        resuming=resuming, skipped=skipped, ckpt_dir=ckpt_dir, labels_path=labels_path,
+        log_path=os.path.join(out_dir, "log.csv"),
+    )  # fmt: skip
+
+
+def _start(config: OnlineConfig, inputs: _Inputs, program: programs.OnlineProgram,
+           world: OnlineWorld, out_dir: str) -> tuple[Any, HostState, Any, list[dict]]:
+    """``(state, host, ends, log rows)``: those of the newest checkpoint, or a fresh run's
+    (``ends`` None, no rows)."""
+    key = jax.random.key(config.seed)
+    state_shapes = jax.eval_shape(program.agent.init, key, world)
+    # When the state's types match these shapes (a fresh run), the compile of the chunk reuses
+    # this trace.
+    ends_shapes = jax.eval_shape(program.chunk, state_shapes, inputs.shield_params, world)[1]
+    template = {"state": state_shapes, "ends": ends_shapes}
+    if not inputs.resuming:
+        os.makedirs(out_dir, exist_ok=True)
+        if os.path.exists(inputs.log_path):
+            os.remove(inputs.log_path)  # the log is remade from the episodes; answers never are
+        return program.init(key, world), HostState(), None, []
+    ckpt_dir = inputs.ckpt_dir
+    (meta, restored), _, more = checkpoint.restore_newest(ckpt_dir, lambda step: (
+        checkpoint.read_meta(ckpt_dir, step), checkpoint.restore_state(ckpt_dir, template, step)
+    ))  # fmt: skip
+    for step, reason in inputs.skipped + more:
+        print(f"online: --resume skipped step {step}, set aside as "
+              f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
+    host = HostState(**meta["host"])
+    rows, _ = _read_log(inputs.log_path, host.episodes)
+    return restored["state"], host, jax.tree.map(np.asarray, restored["ends"]), rows
+
+
+class _OuterLoop:
+    """The host side of one online run: it labels and logs each finished episode, refits
+    ``phi_hat`` between chunks and saves checkpoints (:func:`run_online` drives it).
+
+    It owns the run's open files (the log and the labels writer) and its oracle until
+    :meth:`close`. ``state`` is the inner loop's state and ``ends`` the last chunk's report
+    (numpy), of which the first ``host.chunk_done`` episodes are processed.
+    """
+
+    def __init__(self, config: OnlineConfig, inputs: _Inputs, oracle: Any,
+                 program: programs.OnlineProgram, world: OnlineWorld, state: Any,
+                 host: HostState, ends: Any, rows: list[dict]):
+        self.config, self.inputs, self.oracle = config, inputs, oracle
+        self.set_constraint, self.world = program.set_constraint, world
+        self.state, self.host, self.ends = state, host, ends
+        self.violations = [row["violation"] == "1" for row in rows]
+        self.returns = [float(row["return"]) for row in rows]
+        self.discounted = [float(row["discounted_return"]) for row in rows]
+        self.uses_labels = config.method != "known"
+        self.cap = config.max_labels_per_refit
+        self.threshold = config.refit_every if self.cap is None else min(
+            config.refit_every, self.cap
+        )
+        alphabet, depth = inputs.alphabet, inputs.shield_config.max_depth
+        self.learned = None if host.learned is None else MTA.parse(
+            host.learned, alphabet, max_depth=depth, max_paths=config.max_paths
+        )
+        if config.method == "known":
+            self.learned = inputs.truth
+            host.learned = str(inputs.truth)
+            host.first_equivalent_episode = 0
+        self.log_file = open(inputs.log_path, "a", newline="")  # noqa: SIM115 (see close)
+        self.log = csv.DictWriter(self.log_file, fieldnames=LOG_FIELDS)
+        if not rows:
+            self.log.writeheader()
+        self.labels_out = LabelsWriter(inputs.labels_path)
+        self.labeller = Labeller(
+            config, oracle, inputs.records, host.episodes, alphabet, self.labels_out
+        )
+        self.start, self.wall_before = time.perf_counter(), host.wall_s
+
+    def close(self) -> None:
+        self.oracle.close()
+        self.log_file.close()
+        self.labels_out.close()
+
+    def wall_s(self) -> float:
+        """Seconds of the loop so far, over every call of the run."""
+        return self.wall_before + time.perf_counter() - self.start
+
+    def equivalent_now(self) -> bool:
+        """Whether ``phi_hat`` is language-equivalent to the truth."""
+        return self.learned is not None and equivalent(self.learned, self.inputs.truth)[0]
+
+    def observe(self, finished: bool = False) -> None:
+        """Shows the run's progress to an oracle that watches it (the labelling page)."""
+        if self.oracle.observes:
+            self.oracle.observe(run_progress(
+                self.host, self.config, self.violations, self.returns, self.threshold,
+                self.inputs.alphabet, self.inputs.shield_config.max_depth, finished,
+            ))  # fmt: skip
+
+    def run_chunk(self, chunk: Any) -> None:
+        """One chunk of the inner loop under the current ``phi_hat``."""
+        c0 = time.perf_counter()
+        self.state, ends = chunk(self.state, self.inputs.shield_params, self.world)
+        self.ends = jax.tree.map(np.asarray, ends)
+        self.host.chunk_s += time.perf_counter() - c0
+        self.host.chunks += 1
+        self.host.chunk_done = 0
+
+    def process_chunk(self) -> None:
+        """Labels and logs the chunk's finished episodes in the order they finished (by
+        iteration, then by env) up to the episode budget, and refits once the whole chunk is
+        done and a refit is due (refits happen between chunks only)."""
+        host, config = self.host, self.config
+        finished = list(zip(*np.nonzero(self.ends.done), strict=True))
+        equivalent_now = self.equivalent_now()
+        while host.chunk_done < len(finished) and host.episodes < config.episodes:
+            self.log_episode(*(int(x) for x in finished[host.chunk_done]), equivalent_now)
+            host.chunk_done += 1
+        self.log_file.flush()
+        if host.chunk_done < len(finished) or not self.uses_labels:
+            return
+        window_full = self.cap is not None and host.asked_in_window >= self.cap
+        due = decided_since_refit(host) >= self.threshold or window_full
+        if host.answers > host.answers_at_refit and due:
+            self.refit()
+        elif window_full:  # a window of skips: nothing to refit on, ask on
+            host.asked_in_window = 0
+
+    def log_episode(self, k: int, i: int, equivalent_now: bool) -> None:
+        """Labels, records and logs the finished episode ``[k, i]`` of the chunk."""
+        ends, host, config = self.ends, self.host, self.config
+        env, env_params, alphabet = self.inputs.env, self.inputs.env_params, self.inputs.alphabet
+        e = host.episodes
+        length = int(ends.length[k, i])
+        trace = "".join(alphabet[c] for c in ends.letters[k, i, :length] if c >= 0)
+        start_state = jax.tree.map(lambda x: x[k, i], ends.start)
+        episode_actions = ends.actions[k, i, :length].astype(int).tolist()
+        episode = Episode(
+            episode=e, trace=trace, env_return=float(ends.ep_return[k, i]),
+            picture=lambda: ascii_episode(env, env_params, start_state, episode_actions),
+            frames=lambda: episode_frames(env, env_params, start_state, episode_actions),
+        )  # fmt: skip
+        may_ask = self.uses_labels and (self.cap is None or host.asked_in_window < self.cap)
+        asked, label = self.labeller.label(episode, host, may_ask, self.learned)
+        violated = bool(ends.violated[k, i])
+        self.violations.append(violated)
+        self.returns.append(float(ends.ep_return[k, i]))
+        self.discounted.append(float(ends.ep_discounted[k, i]))
+        host.episodes += 1
+        self.log.writerow({
+            "episode": e, "env_steps": host.chunks * config.chunk_iterations * config.num_envs,
+            "return": round(float(ends.ep_return[k, i]), 4),
+            "discounted_return": round(float(ends.ep_discounted[k, i]), 4),
+            "violation": int(violated), "satisfied_learned": int(ends.satisfied_learned[k, i]),
+            "asked": int(asked), "label": label if asked else "",
+            "settled": "" if asked else label, "labels": host.answers, "refits": host.refits,
+            "learned": host.learned or "", "equivalent": int(equivalent_now),
+            "wall_s": round(self.wall_s(), 2),
+        })  # fmt: skip
+        if asked:
+            self.observe()
+
+    def refit(self) -> None:
+        """Refits ``phi_hat`` on every answer so far and hands it to the inner loop."""
+        host, config, depth = self.host, self.config, self.inputs.shield_config.max_depth
+        r0 = time.perf_counter()
+        self.learned, cut = refit(
+            self.labeller.traces, self.labeller.labels, self.inputs.alphabet, config,
+            host.refits, config.max_episode_steps, depth,
+        )  # fmt: skip
+        host.refit_s.append(round(time.perf_counter() - r0, 4))
+        host.fit_truncated += int(cut)
+        host.refits += 1
+        host.answers_at_refit, host.asked_in_window = host.answers, 0
+        host.settled_at_refit = host.settled
+        host.learned = str(self.learned)
+        task = encode(self.learned, max_paths=config.max_paths, max_depth=depth)
+        self.state = self.set_constraint(
+            self.state, task.paths, jnp.bool_(bool(self.learned.paths))
+        )
+        self.observe()
+        if host.first_equivalent_episode is None and self.equivalent_now():
+            host.first_equivalent_episode = host.episodes
+            host.answers_to_equivalent = host.answers
+
+    def save(self) -> None:
+        """A checkpoint of the inner loop's state with the chunk's report (a run stopped
+        partway through a chunk processes the rest first when resumed, as an uninterrupted
+        run would) and the host's counters."""
+        self.host.wall_s = self.wall_s()
+        self.host.saves += 1
+        meta = {**self.inputs.run_meta, "host": dataclasses.asdict(self.host)}
+        checkpoint.save_tree(
+            self.inputs.ckpt_dir, {"state": self.state, "ends": self.ends}, meta, self.host.saves
+        )
+
+
+def _results(config: OnlineConfig, loop: _OuterLoop, shield_dir: str, oracle: str,
+             compile_s: float) -> dict[str, Any]:
+    """The run's results (JSON-ready): violations and returns of every episode, asked or not,
+    the labelling counts, ``phi_hat`` and its equivalence, and the timings."""
+    host, truth = loop.host, loop.inputs.truth
+    env_steps = host.chunks * config.chunk_iterations * config.num_envs
+    biased = config.query in BIASED_MODES
+    last = slice(-1000, None)
+    return {
+        "method": config.method, "env": config.env, "constraint": str(truth),
+        "episodes": host.episodes, "violations": int(sum(loop.violations)),
+        "violations_last_1000": int(sum(loop.violations[last])),
+        "return_mean": round(float(np.mean(loop.returns)), 4),
+        "return_last_1000": round(float(np.mean(loop.returns[last])), 4),
+        "discounted_return_mean": round(float(np.mean(loop.discounted)), 4),
+        "discounted_return_last_1000": round(float(np.mean(loop.discounted[last])), 4),
+        "labels": host.answers, "asked": host.asked, "settled": host.settled,
+        "audited": host.audited, "contradicted": host.contradicted, "query": config.query,
+        "audit": config.audit if biased else None,
+        "audit_schedule": config.audit_schedule if biased else None,
+        "committee_size": config.committee_size if config.query == "committee" else None,
+        "learn_implied": config.learn_implied,
+        "label_budget": config.label_budget,
+        "refits": host.refits, "learned": host.learned or "false",
+        "learned_equivalent": loop.equivalent_now(),
+        "first_equivalent_episode": host.first_equivalent_episode,
+        "labels_to_equivalent": host.answers_to_equivalent,
+        "env_steps": env_steps,
+        "env_steps_per_s": round(env_steps / max(host.wall_s, 1e-9), 1),
+        "env_steps_per_s_inner": round(env_steps / max(host.chunk_s, 1e-9), 1),
+        "refit_s_total": round(float(sum(host.refit_s)), 3),
+        "refit_s_median": round(float(np.median(host.refit_s)), 4) if host.refit_s else None,
+        "fit_truncated": host.fit_truncated, "compile_s": round(compile_s, 2),
+        "wall_s": round(host.wall_s, 2), "seed": config.seed, "learner": config.learner,
+        "label_noise": config.label_noise, "oracle": oracle,
+        "shield": os.path.normpath(shield_dir),
+    }  # fmt: skip
+
+
 def run_online(
     config: OnlineConfig,
     shield_dir: str,
@@ -206,268 +532,50 @@ def run_online(
     """
     from tqdm import tqdm
 
-    kind, oracle_path = parse_oracle(oracle)
-    _, shield_params, shield_config = load_shield(shield_dir)
-    if config.env != shield_config.env:
-        raise ValueError(
-            f"--shield {shield_dir!r} was trained on {shield_config.env!r}, not on {config.env!r}"
-        )
-    if config.learner_max_depth > shield_config.max_depth:
-        raise ValueError(
-            f"config field 'learner_max_depth' ({config.learner_max_depth}) exceeds the shield's "
-            f"max_depth ({shield_config.max_depth})"
-        )
-    env, env_params = programs.online_world(config, shield_config)
-    alphabet = ALPHABET[: int(env.num_letters)]
-    truth = parse_constraint(
-        constraint, alphabet, config.max_paths, shield_config.max_depth, env, env_params
-    )
-    # A bad labels file is a ValueError here, before anything is written; the web oracle's
-    # server starts only once the run's input has been checked.
-    oracle_impl = None
-    if kind != "web":
-        oracle_impl = make_oracle(kind, oracle_path, truth, config, alphabet, input_fn)
-    ckpt_dir = os.path.join(out_dir, "checkpoints")
-    labels_path = os.path.join(out_dir, "labels.jsonl")
-    log_path = os.path.join(out_dir, "log.csv")
-    has_checkpoint = checkpoint.latest_step(ckpt_dir) is not None
-    if not resume and (has_checkpoint or os.path.exists(labels_path)):
-        raise ValueError(
-            f"{out_dir} already holds an online run (checkpoints or labels.jsonl): pass --resume "
-            "to continue it and reuse its answers, or choose another --out"
-        )
-    records = read_labels(labels_path, alphabet)  # [] without a file; bad lines: ValueError
-    run_meta = {
-        "config": config.to_dict(), "shield": os.path.normpath(shield_dir),
-        "constraint": str(truth), "oracle": oracle,
-    }  # fmt: skip
-    resuming = resume and has_checkpoint
-    if resuming:  # a damaged newest checkpoint is set aside; the checks read the next one
-        meta, _, skipped = checkpoint.restore_newest(
-            ckpt_dir, lambda step: checkpoint.read_meta(ckpt_dir, step)
-        )
-        for field in ("shield", "constraint", "oracle"):
-            same_person = field == "oracle" and {meta[field], oracle} <= set(PERSON_ORACLES)
-            if meta[field] != run_meta[field] and not same_person:
-                raise ValueError(
-                    f"--resume: the run in {out_dir} has {field} {meta[field]!r}, not "
-                    f"{run_meta[field]!r}"
-                )
-        diff = online_config_diff(config, meta["config"])
-        if diff:
-            raise ValueError(f"--resume: checkpoint config differs in field(s) {', '.join(diff)}")
-
+    inputs = _check_inputs(config, shield_dir, constraint, out_dir, oracle, resume, input_fn)
     # The same functions as an earlier run's of this inner loop in this process (any seed,
     # layout family or truth of the same shapes: they are the world argument): traced once.
-    program = programs.online_program(config, shield_config)
-    agent, chunk_fn = program.agent, program.chunk
-    world = programs.world(config, shield_config, truth)
-    key = jax.random.key(config.seed)
-    state_shapes = jax.eval_shape(agent.init, key, world)
-    # When the state's types match these shapes (a fresh run), the compile below reuses the
-    # chunk's trace.
-    ends_shapes = jax.eval_shape(chunk_fn, state_shapes, shield_params, world)[1]
-    template = {"state": state_shapes, "ends": ends_shapes}
-    ends = None  # the last chunk's report (numpy), whose first host.chunk_done are processed
-    if resuming:
-        (meta, restored), _, more = checkpoint.restore_newest(ckpt_dir, lambda step: (
-            checkpoint.read_meta(ckpt_dir, step), checkpoint.restore_state(ckpt_dir, template, step)
-        ))  # fmt: skip
-        for step, reason in skipped + more:
-            print(f"online: --resume skipped step {step}, set aside as "
-                  f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
-        host = HostState(**meta["host"])
-        state, ends = restored["state"], jax.tree.map(np.asarray, restored["ends"])
-        rows, _ = _read_log(log_path, host.episodes)
-    else:
-        host, rows = HostState(), []
-        state = program.init(key, world)
-        os.makedirs(out_dir, exist_ok=True)
-        if os.path.exists(log_path):
-            os.remove(log_path)  # the log is remade from the episodes; answers are never removed
-    # The labels file is append-only: the last record of an episode is its answer. Answers of
-    # episodes after the checkpoint were given before a crash: they are reused, not asked again,
-    # when their episodes come round again (the same traces: the inner loop is deterministic).
-    history_violation = [row["violation"] == "1" for row in rows]
-    history_return = [float(row["return"]) for row in rows]
-    history_discounted = [float(row["discounted_return"]) for row in rows]
-
-    horizon = config.max_episode_steps
-    uses_labels = config.method != "known"
-    cap = config.max_labels_per_refit
-    threshold = config.refit_every if cap is None else min(config.refit_every, cap)
-    if oracle_impl is None:  # the page is served while the chunk compiles; every exit closes it
-        oracle_impl = WebOracle(port=port)
-
-    def observe(finished: bool = False) -> None:
-        if oracle_impl.observes:
-            oracle_impl.observe(run_progress(
-                host, config, history_violation, history_return, threshold, alphabet,
-                shield_config.max_depth, finished,
-            ))  # fmt: skip
-
+    program = programs.online_program(config, inputs.shield_config)
+    world = programs.world(config, inputs.shield_config, inputs.truth)
+    state, host, ends, rows = _start(config, inputs, program, world, out_dir)
+    # The page is served while the chunk compiles; every exit closes it.
+    oracle_impl = WebOracle(port=port) if inputs.oracle is None else inputs.oracle
     t0 = time.perf_counter()
     try:
-        chunk = chunk_fn.lower(state, shield_params, world).compile()
+        chunk = program.chunk.lower(state, inputs.shield_params, world).compile()
+        compile_s = time.perf_counter() - t0
+        loop = _OuterLoop(config, inputs, oracle_impl, program, world, state, host, ends, rows)
     except BaseException:
         oracle_impl.close()
         raise
-    set_constraint = program.set_constraint
-    compile_s = time.perf_counter() - t0
-    learned_mta = None if host.learned is None else MTA.parse(
-        host.learned, alphabet, max_depth=shield_config.max_depth, max_paths=config.max_paths
-    )
-    if config.method == "known":
-        learned_mta = truth
-        host.learned = str(truth)
-        host.first_equivalent_episode = 0
-
     bar = tqdm(total=config.episodes, initial=host.episodes, disable=not progress, unit="ep",
                dynamic_ncols=True)  # fmt: skip
-    writer_file = open(log_path, "a", newline="")  # noqa: SIM115 (closed in finally)
-    log = csv.DictWriter(writer_file, fieldnames=LOG_FIELDS)
-    if not rows:
-        log.writeheader()
-    labels_out = LabelsWriter(labels_path)
-    labeller = Labeller(config, oracle_impl, records, host.episodes, alphabet, labels_out)
-    observe()
-    start = time.perf_counter()
-    wall_before = host.wall_s
-    def log_episode(ends: Any, k: int, i: int, equivalent_now: bool) -> None:
-        """Labels, records and logs the finished episode ``[k, i]`` of a chunk."""
-        e = host.episodes
-        length = int(ends.length[k, i])
-        trace = "".join(alphabet[c] for c in ends.letters[k, i, :length] if c >= 0)
-        start_state = jax.tree.map(lambda x: x[k, i], ends.start)
-        episode_actions = ends.actions[k, i, :length].astype(int).tolist()
-        episode = Episode(
-            episode=e, trace=trace, env_return=float(ends.ep_return[k, i]),
-            picture=lambda: ascii_episode(env, env_params, start_state, episode_actions),
-            frames=lambda: episode_frames(env, env_params, start_state, episode_actions),
-        )  # fmt: skip
-        may_ask = uses_labels and (cap is None or host.asked_in_window < cap)
-        asked, label = labeller.label(episode, host, may_ask, learned_mta)
-        violated = bool(ends.violated[k, i])
-        history_violation.append(violated)
-        history_return.append(float(ends.ep_return[k, i]))
-        history_discounted.append(float(ends.ep_discounted[k, i]))
-        host.episodes += 1
-        log.writerow({
-            "episode": e, "env_steps": host.chunks * config.chunk_iterations * config.num_envs,
-            "return": round(float(ends.ep_return[k, i]), 4),
-            "discounted_return": round(float(ends.ep_discounted[k, i]), 4),
-            "violation": int(violated), "satisfied_learned": int(ends.satisfied_learned[k, i]),
-            "asked": int(asked), "label": label if asked else "",
-            "settled": "" if asked else label, "labels": host.answers, "refits": host.refits,
-            "learned": host.learned or "", "equivalent": int(equivalent_now),
-            "wall_s": round(wall_before + time.perf_counter() - start, 2),
-        })  # fmt: skip
-        if asked:
-            observe()
-
-    def refit_now() -> None:
-        """Refits ``phi_hat`` on every answer so far and hands it to the inner loop."""
-        nonlocal learned_mta, state
-        r0 = time.perf_counter()
-        learned_mta, cut = refit(
-            labeller.traces, labeller.labels, alphabet, config, host.refits, horizon,
-            shield_config.max_depth,
-        )  # fmt: skip
-        host.refit_s.append(round(time.perf_counter() - r0, 4))
-        host.fit_truncated += int(cut)
-        host.refits += 1
-        host.answers_at_refit, host.asked_in_window = host.answers, 0
-        host.settled_at_refit = host.settled
-        host.learned = str(learned_mta)
-        task = encode(learned_mta, max_paths=config.max_paths, max_depth=shield_config.max_depth)
-        state = set_constraint(state, task.paths, jnp.bool_(bool(learned_mta.paths)))
-        observe()
-        if host.first_equivalent_episode is None and equivalent(learned_mta, truth)[0]:
-            host.first_equivalent_episode = host.episodes
-            host.answers_to_equivalent = host.answers
-
     try:
+        loop.observe()
         while True:
-            if ends is None or host.chunk_done >= int(ends.done.sum()):
+            if loop.ends is None or host.chunk_done >= int(loop.ends.done.sum()):
                 if host.episodes >= config.episodes:
                     break
-                c0 = time.perf_counter()
-                state, ends = chunk(state, shield_params, world)
-                ends = jax.tree.map(np.asarray, ends)
-                host.chunk_s += time.perf_counter() - c0
-                host.chunks += 1
-                host.chunk_done = 0
-            # Episodes in the order they finished: by iteration, then by env.
-            finished = list(zip(*np.nonzero(ends.done), strict=True))
-            equivalent_now = learned_mta is not None and equivalent(learned_mta, truth)[0]
-            while host.chunk_done < len(finished) and host.episodes < config.episodes:
-                log_episode(ends, *(int(x) for x in finished[host.chunk_done]), equivalent_now)
-                host.chunk_done += 1
-            writer_file.flush()
-            complete = host.chunk_done == len(finished)
-            if complete and uses_labels:  # refits happen between chunks only
-                new_answers = host.answers - host.answers_at_refit
-                window_full = cap is not None and host.asked_in_window >= cap
-                due = decided_since_refit(host) >= threshold or window_full
-                if new_answers > 0 and due:
-                    refit_now()
-                elif window_full:  # a window of skips: nothing to refit on, ask on
-                    host.asked_in_window = 0
-            observe()
+                loop.run_chunk(chunk)
+            loop.process_chunk()
+            loop.observe()
             bar.update(host.episodes - bar.n)
-            recent = history_return[-100:]
+            recent = loop.returns[-100:]
             bar.set_postfix(
-                violations=sum(history_violation),
+                violations=sum(loop.violations),
                 ret=f"{np.mean(recent):.2f}" if recent else "-",
                 phi=host.learned or "-", refresh=False,
             )  # fmt: skip
             stopping = host.episodes >= config.episodes
             if stopping or host.chunks % config.checkpoint_every == 0:
-                # The chunk's report goes with the state: a run stopped partway through it
-                # processes the rest first when resumed, as an uninterrupted run would.
-                host.wall_s = wall_before + time.perf_counter() - start
-                host.saves += 1
-                meta = {**run_meta, "host": dataclasses.asdict(host)}
-                checkpoint.save_tree(ckpt_dir, {"state": state, "ends": ends}, meta, host.saves)
+                loop.save()
             if stopping:
                 break
     finally:
         bar.close()
-        oracle_impl.close()
-        writer_file.close()
-        labels_out.close()
-    host.wall_s = wall_before + time.perf_counter() - start
-    env_steps = host.chunks * config.chunk_iterations * config.num_envs
-    last = slice(-1000, None)
-    results = {
-        "method": config.method, "env": config.env, "constraint": str(truth),
-        "episodes": host.episodes, "violations": int(sum(history_violation)),
-        "violations_last_1000": int(sum(history_violation[last])),
-        "return_mean": round(float(np.mean(history_return)), 4),
-        "return_last_1000": round(float(np.mean(history_return[last])), 4),
-        "discounted_return_mean": round(float(np.mean(history_discounted)), 4),
-        "discounted_return_last_1000": round(float(np.mean(history_discounted[last])), 4),
-        "labels": host.answers, "asked": host.asked, "settled": host.settled,
-        "audited": host.audited, "contradicted": host.contradicted, "query": config.query,
-        "audit": config.audit if config.query in BIASED_MODES else None,
-        "audit_schedule": config.audit_schedule if config.query in BIASED_MODES else None,
-        "committee_size": config.committee_size if config.query == "committee" else None,
-        "learn_implied": config.learn_implied,
-        "label_budget": config.label_budget,
-        "refits": host.refits, "learned": host.learned or "false",
-        "learned_equivalent": bool(learned_mta is not None and equivalent(learned_mta, truth)[0]),
-        "first_equivalent_episode": host.first_equivalent_episode,
-        "labels_to_equivalent": host.answers_to_equivalent,
-        "env_steps": env_steps,
-        "env_steps_per_s": round(env_steps / max(host.wall_s, 1e-9), 1),
-        "env_steps_per_s_inner": round(env_steps / max(host.chunk_s, 1e-9), 1),
-        "refit_s_total": round(float(sum(host.refit_s)), 3),
-        "refit_s_median": round(float(np.median(host.refit_s)), 4) if host.refit_s else None,
-        "fit_truncated": host.fit_truncated, "compile_s": round(compile_s, 2),
-        "wall_s": round(host.wall_s, 2), "seed": config.seed, "learner": config.learner,
-        "label_noise": config.label_noise, "oracle": oracle,
-        "shield": os.path.normpath(shield_dir),
-    }  # fmt: skip
+        loop.close()
+    host.wall_s = loop.wall_s()
+    results = _results(config, loop, shield_dir, oracle, compile_s)
     with open(os.path.join(out_dir, "results.json"), "w") as f:
         json.dump(results, f, indent=2)
     return results
