@@ -649,6 +649,14 @@ def test_the_refit_cadence_defaults_by_query_mode(tmp_path, monkeypatch, args, r
     assert OnlineConfig(query=query).refit_every == (50 if query == "all" else 10)
 
 
+def test_the_configs_query_modes_are_the_query_rules():
+    from tljax.agents import online_config
+    from tljax.feedback import query
+
+    assert online_config.QUERY_MODES == query.QUERY_MODES
+    assert set(online_config.REFIT_EVERY) == set(query.QUERY_MODES)
+
+
 @pytest.mark.parametrize(("value", "message"), [("1.5", "must be in [0, 1]"),
                                                 ("-0.1", "must be in [0, 1]"),
                                                 ("some", "expected a number")])  # fmt: skip

@@ -16,7 +16,7 @@ AUDIT_SCHEDULES = ("fixed", "harmonic")
 # asked; 10 for a selective --query, whose answers come rarely and whose distrust windows last
 # ``refit_every`` open episodes (at 50 the committee lost equivalence that asking all kept,
 # experiments/results/online/README.md).
-REFIT_EVERY = {"all": 50, "uncertain": 10, "occam": 10, "committee": 10}
+REFIT_EVERY = {mode: 50 if mode == "all" else 10 for mode in QUERY_MODES}
 
 # Fields that only steer the host loop or the labelling: a resumed run may change them freely.
 ONLINE_HOST_FIELDS = ("episodes", "checkpoint_every", "max_labels_per_refit")
