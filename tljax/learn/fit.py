@@ -48,8 +48,10 @@ shape and grows with |Σ|^max_depth.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -57,7 +59,7 @@ import numpy as np
 
 from tljax.learn import compiled, search
 from tljax.learn import ilp as ilp_lib
-from tljax.learn.features import prefix_table
+from tljax.learn.features import PrefixTable, prefix_table
 from tljax.learn.inputs import validate_labels, validate_traces
 from tljax.learn.tlnn import DEFAULT_INIT_LOGIT, DEFAULT_INNER_INIT_LOGIT
 from tljax.logic.mta import MTA, validate_alphabet
@@ -194,6 +196,73 @@ class FitResult:
     optimal: bool | None = None
 
 
+class _FitData(NamedTuple):
+    """One fit's data, as both learners see it.
+
+    Attributes:
+        values: ``bool[rows, nodes]`` node values of the padded trace set (device).
+        padded_traces: ``int[rows, T]`` the padded traces (the soft inner mode's input).
+        host_values: ``bool[N, nodes]`` node values of the real traces (numpy).
+        labels: ``bool[N]``.
+        table: the prefix nodes up to ``max_depth``.
+        strings: each prefix node as text.
+        alphabet: the letters.
+        max_depth: the longest path allowed.
+    """
+
+    values: jax.Array
+    padded_traces: jax.Array
+    host_values: np.ndarray
+    labels: np.ndarray
+    table: PrefixTable
+    strings: list[str]
+    alphabet: str
+    max_depth: int
+
+
+class _Objective(NamedTuple):
+    """How the TLNN's selection steps rank path sets (see :class:`TLNNConfig`).
+
+    Attributes:
+        noise: the stated label noise (0: the labels are trusted).
+        per_trace_occam: the cost of one letter of path, in misclassified traces.
+        ties: an exact cost tie goes to fewer errors (noisy labels).
+    """
+
+    noise: float
+    per_trace_occam: float
+    ties: bool
+
+
+def _checked_error_cost(method: str, alphabet: str, max_depth: int, noise: float,
+                        max_trace_len: int, error_cost: float | None) -> float:
+    """Checks :func:`fit_mta`'s scalar arguments; returns the error cost in force."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    validate_alphabet(alphabet)
+    num_letters = len(alphabet)
+    if not isinstance(max_depth, int) or max_depth < 1:
+        raise ValueError(f"max_depth must be an int >= 1, got {max_depth!r}")
+    num_prefixes = sum(num_letters**length for length in range(1, max_depth + 1))
+    if num_prefixes > MAX_PREFIX_NODES:
+        raise ValueError(
+            f"max_depth={max_depth} with {num_letters} letters needs {num_prefixes} prefix nodes "
+            f"> {MAX_PREFIX_NODES}"
+        )
+    if not 0.0 <= noise < 0.5:
+        raise ValueError(f"noise must be in [0, 0.5), got {noise!r}")
+    if not isinstance(max_trace_len, int) or max_trace_len < 1:
+        raise ValueError(f"max_trace_len must be an int >= 1, got {max_trace_len!r}")
+    if error_cost is None:
+        error_cost = (
+            mdl_error_cost(noise, num_letters) if noise > 0 and num_letters >= 2
+            else DEFAULT_ERROR_COST
+        )
+    if not isinstance(error_cost, (int, float)) or not error_cost > 0:
+        raise ValueError(f"error_cost must be a number > 0, got {error_cost!r}")
+    return error_cost
+
+
 def fit_mta(
     traces: Sequence[str] | np.ndarray | jax.Array,
     labels: Sequence[bool] | np.ndarray | jax.Array,
@@ -244,29 +313,7 @@ def fit_mta(
             labels.
     """
     start = time.perf_counter()
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    validate_alphabet(alphabet)
-    num_letters = len(alphabet)
-    if not isinstance(max_depth, int) or max_depth < 1:
-        raise ValueError(f"max_depth must be an int >= 1, got {max_depth!r}")
-    num_prefixes = sum(num_letters**length for length in range(1, max_depth + 1))
-    if num_prefixes > MAX_PREFIX_NODES:
-        raise ValueError(
-            f"max_depth={max_depth} with {num_letters} letters needs {num_prefixes} prefix nodes "
-            f"> {MAX_PREFIX_NODES}"
-        )
-    if not 0.0 <= noise < 0.5:
-        raise ValueError(f"noise must be in [0, 0.5), got {noise!r}")
-    if not isinstance(max_trace_len, int) or max_trace_len < 1:
-        raise ValueError(f"max_trace_len must be an int >= 1, got {max_trace_len!r}")
-    if error_cost is None:
-        error_cost = (
-            mdl_error_cost(noise, num_letters) if noise > 0 and num_letters >= 2
-            else DEFAULT_ERROR_COST
-        )
-    if not isinstance(error_cost, (int, float)) or not error_cost > 0:
-        raise ValueError(f"error_cost must be a number > 0, got {error_cost!r}")
+    error_cost = _checked_error_cost(method, alphabet, max_depth, noise, max_trace_len, error_cost)
     trace_array = validate_traces(traces, alphabet, max_trace_len)
     label_array = validate_labels(labels, trace_array.shape[0])
     config = TLNNConfig() if config is None else config
@@ -275,70 +322,142 @@ def fit_mta(
     if not isinstance(config.lookahead, int) or config.lookahead < 0:
         raise ValueError(f"config.lookahead must be an int >= 0, got {config.lookahead!r}")
 
-    compile_s = 0.0
-    values, padded_traces, seconds = compiled.padded_node_values(
+    num_letters = len(alphabet)
+    values, padded_traces, compile_s = compiled.padded_node_values(
         trace_array, num_letters, max_depth
     )
-    compile_s += seconds
-    num_traces = trace_array.shape[0]
-    table = prefix_table(num_letters, max_depth)
-    strings = search.prefix_strings(alphabet, max_depth)
-    host_values = np.asarray(values)[:num_traces]
-
+    data = _FitData(
+        values=values, padded_traces=padded_traces,
+        host_values=np.asarray(values)[: trace_array.shape[0]], labels=label_array,
+        table=prefix_table(num_letters, max_depth),
+        strings=search.prefix_strings(alphabet, max_depth), alphabet=alphabet,
+        max_depth=max_depth,
+    )  # fmt: skip
     if method == "ilp":
-        solution = ilp_lib.solve_occam_ilp(
-            host_values, label_array, table.lengths, soft=noise > 0,
-            error_cost=error_cost, time_limit_s=time_limit_s,
-        )
-        if not solution.soft and solution.columns.size == 0 and not solution.optimal:
-            solution = ilp_lib.solve_occam_ilp(
-                host_values, label_array, table.lengths, soft=True,
-                error_cost=error_cost, time_limit_s=time_limit_s,
-            )
-        columns = solution.columns
-        accuracy = search.accuracy(host_values, label_array, columns)
-        mta = search.columns_to_mta(columns, strings, alphabet, max_depth)
+        columns, optimal = _fit_ilp(data, noise, error_cost, time_limit_s)
+        mta = search.columns_to_mta(columns, data.strings, alphabet, max_depth)
         return FitResult(
-            mta=mta, depth=mta.depth, train_accuracy=accuracy, method="ilp",
-            fit_s=time.perf_counter() - start - compile_s, compile_s=compile_s,
-            optimal=solution.optimal,
-        )
-
+            mta=mta, depth=mta.depth,
+            train_accuracy=search.accuracy(data.host_values, label_array, columns),
+            method="ilp", fit_s=time.perf_counter() - start - compile_s, compile_s=compile_s,
+            optimal=optimal,
+        )  # fmt: skip
     key = jax.random.key(key) if isinstance(key, int) else key
-    padded_rows = values.shape[0]
+    (accuracy, depth, columns), tried, seconds = _fit_tlnn(data, config, noise, error_cost, key)
+    compile_s += seconds
+    return FitResult(
+        mta=search.columns_to_mta(columns, data.strings, alphabet, max_depth),
+        depth=depth, train_accuracy=accuracy, method="tlnn",
+        fit_s=time.perf_counter() - start - compile_s, compile_s=compile_s,
+        depth_accuracies=tuple(item[0] for item in tried),
+    )  # fmt: skip
+
+
+def _fit_ilp(data: _FitData, noise: float, error_cost: float,
+             time_limit_s: float) -> tuple[np.ndarray, bool]:
+    """``(columns, optimal)``: the ILP's cheapest path set, hard with clean labels (soft if
+    no consistent set within ``max_depth`` exists or the labels contradict each other), soft
+    with noisy ones."""
+    solve = functools.partial(
+        ilp_lib.solve_occam_ilp, data.host_values, data.labels, data.table.lengths,
+        error_cost=error_cost, time_limit_s=time_limit_s,
+    )  # fmt: skip
+    solution = solve(soft=noise > 0)
+    if not solution.soft and solution.columns.size == 0 and not solution.optimal:
+        solution = solve(soft=True)
+    return solution.columns, solution.optimal
+
+
+# (train accuracy, depth, columns) of one depth of the TLNN's deepening.
+_Tried = tuple[float, int, np.ndarray]
+
+
+def _fit_tlnn(data: _FitData, config: TLNNConfig, noise: float, error_cost: float,
+              key: jax.Array) -> tuple[_Tried, list[_Tried], float]:
+    """Iterative deepening (module docstring): ``(chosen, every depth tried, compile
+    seconds)``."""
+    num_traces = data.host_values.shape[0]
+    if noise > 0:  # the ILP's objective, divided by error_cost
+        objective = _Objective(noise, 1.0 / float(error_cost), ties=True)
+    else:
+        objective = _Objective(noise, config.occam, ties=False)
+    occam = (config.noisy_occam if noise > 0 else config.occam) / num_traces
+    needed = 1.0 - noise - config.tolerance
+    train_depth = _depth_trainer(data, config, occam)
+    values_f = data.host_values.astype(np.float32) if config.swap else None
+    depth_keys = jax.random.split(key, data.max_depth)
+    compile_s = 0.0
+    tried: list[_Tried] = []
+    reached = None  # index in ``tried`` of the first depth that reached ``needed``
+    best_cost, stale = None, 0
+    for depth in range(1, data.max_depth + 1):
+        columns, seconds = train_depth(depth, depth_keys[depth - 1])
+        compile_s += seconds
+        columns = _search(data, config, objective, columns, depth, values_f)
+        accuracy = search.accuracy(data.host_values, data.labels, columns)
+        tried.append((accuracy, depth, columns))
+        if accuracy >= 1.0:
+            break
+        if reached is None and accuracy >= needed:
+            reached = len(tried) - 1
+        if reached is not None:
+            cost = _cost(data, objective, accuracy, columns)
+            if best_cost is None or search.cost_less(cost, best_cost):
+                best_cost, stale = cost, 0
+            else:
+                stale += 1
+            patience = data.max_depth if noise == 0 else config.lookahead
+            if stale >= max(patience, 1) or (len(tried) - 1 == reached and patience == 0):
+                break
+    if reached is None or tried[-1][0] >= 1.0:
+        chosen = max(tried, key=lambda item: (item[0], -item[1]))
+    else:
+        chosen = min(
+            tried[reached:],
+            key=lambda item: (_cost(data, objective, item[0], item[2], rounded=True), item[1]),
+        )
+    return chosen, tried, compile_s
+
+
+def _cost(data: _FitData, objective: _Objective, accuracy: float, columns: np.ndarray,
+          rounded: bool = False) -> float | tuple[float, ...]:
+    """The description cost that deepening's stop and choice compare."""
+    return search.description_cost(
+        accuracy, columns, data.table.lengths, data.host_values.shape[0],
+        objective.per_trace_occam, clean=objective.noise == 0, ties=objective.ties,
+        rounded=rounded,
+    )  # fmt: skip
+
+
+def _depth_trainer(data: _FitData, config: TLNNConfig, occam: float):
+    """``train(depth, key) -> (columns, compile seconds)``: the TLNN's output layer trained at
+    one depth (``config.inner``), read off as the prefix nodes whose weight exceeds 0.5.
+    ``occam`` is the penalty's ``λ``."""
+    values, table = data.values, data.table
+    num_traces, padded_rows = data.host_values.shape[0], values.shape[0]
     labels_f = np.zeros((padded_rows,), np.float32)
-    labels_f[:num_traces] = label_array
+    labels_f[:num_traces] = data.labels
     mask = np.zeros((padded_rows,), np.float32)
     mask[:num_traces] = 1.0
     labels_f, mask = jnp.asarray(labels_f), jnp.asarray(mask)
-    sparse = host_values.mean() < SPARSE_DENSITY
+    sparse = data.host_values.mean() < SPARSE_DENSITY
     if sparse:
-        one_rows, one_columns = np.nonzero(host_values)
+        one_rows, one_columns = np.nonzero(data.host_values)
     else:
         dense_values = values.astype(jnp.float32)
-    needed = 1.0 - noise - config.tolerance
-    occam = (config.noisy_occam if noise > 0 else config.occam) / num_traces
-    depth_keys = jax.random.split(key, max_depth)
-    per_trace_occam = config.noisy_occam if noise > 0 else config.occam
-    if noise > 0:
-        per_trace_occam = 1.0 / float(error_cost)  # the ILP's objective, divided by error_cost
-    ties = noise > 0
-    tried: list[tuple[float, int, np.ndarray]] = []
-    reached = None  # index in ``tried`` of the first depth that reached ``needed``
-    best_cost, stale = None, 0
-    values_f = None  # float32 copy of host_values for the swap step's products, made once
-    for depth in range(1, max_depth + 1):
+    num_letters = len(data.alphabet)
+
+    def train_depth(depth: int, key: jax.Array) -> tuple[np.ndarray, float]:
         columns_here = table.columns_up_to(depth)
-        jitter = INIT_JITTER * jax.random.normal(depth_keys[depth - 1], (columns_here,))
+        jitter = INIT_JITTER * jax.random.normal(key, (columns_here,))
         lengths_here = jnp.asarray(table.lengths[:columns_here], jnp.float32)
         if config.inner == "soft":
             train, seconds = compiled.compile_once(
                 compiled.compiled_soft_train,
-                tuple(padded_traces.shape), num_letters, depth, config.num_steps,
+                tuple(data.padded_traces.shape), num_letters, depth, config.num_steps,
             )
-            compile_s += seconds
             result = train(
-                padded_traces, labels_f, mask, lengths_here,
+                data.padded_traces, labels_f, mask, lengths_here,
                 jnp.float32(config.soft_learning_rate), jnp.float32(occam),
                 jnp.float32(config.init_logit) + jitter, jnp.float32(config.inner_init_logit),
             )
@@ -353,89 +472,57 @@ def fit_mta(
             train, seconds = compiled.compile_once(
                 compiled.compiled_train, padded_rows, columns_here, nnz, config.num_steps
             )
-            compile_s += seconds
             result = train(
                 node_input, labels_f, mask, lengths_here,
                 jnp.float32(config.learning_rate), jnp.float32(occam),
                 jnp.float32(config.init_logit) + jitter,
             )
-        columns = np.flatnonzero(np.asarray(result.logits) > 0.0)  # w > 0.5
-        if config.prune:
-            columns = search.prune(
-                host_values, label_array, columns, table.lengths,
-                occam=per_trace_occam if noise > 0 else None,
-                keep_ties=ties,
+        return np.flatnonzero(np.asarray(result.logits) > 0.0), seconds  # w > 0.5
+
+    return train_depth
+
+
+def _search(data: _FitData, config: TLNNConfig, objective: _Objective, columns: np.ndarray,
+            depth: int, values_f: np.ndarray | None) -> np.ndarray:
+    """The extracted ``columns`` after the candidate search (prune, grow, swap): the most
+    accurate candidate, then the shortest."""
+    host_values, labels, lengths = data.host_values, data.labels, data.table.lengths
+    columns_here = data.table.columns_up_to(depth)
+    clean, ties = objective.noise == 0, objective.ties
+    if config.prune:
+        columns = search.prune(
+            host_values, labels, columns, lengths,
+            occam=None if clean else objective.per_trace_occam, keep_ties=ties,
+        )  # fmt: skip
+    candidates = [columns]
+    if config.grow and clean and columns.size:
+        # Trusted labels prove a path that covers a negative wrong: also try without such
+        # paths, letting grow refill their positives with paths that cover no negative
+        # (e.g. ``dff`` -> ``edff``); the better of the two (errors, then length) is kept,
+        # so contradictory labels (the same trace both ways) cannot make it worse.
+        covers_negative = host_values[~labels][:, columns].any(axis=0)
+        if covers_negative.any():
+            candidates.append(columns[~covers_negative])
+    if config.grow:
+        candidates = [
+            search.grow(
+                host_values[:, :columns_here], labels, chosen, lengths,
+                objective.per_trace_occam, trust_labels=clean, consistent=clean, add_ties=ties,
             )
-        candidates = [columns]
-        if config.grow and noise == 0 and columns.size:
-            # Trusted labels prove a path that covers a negative wrong: also try without such
-            # paths, letting grow refill their positives with paths that cover no negative
-            # (e.g. ``dff`` -> ``edff``); the better of the two (errors, then length) is kept,
-            # so contradictory labels (the same trace both ways) cannot make it worse.
-            covers_negative = host_values[~label_array][:, columns].any(axis=0)
-            if covers_negative.any():
-                candidates.append(columns[~covers_negative])
-        if config.grow:
-            candidates = [
-                search.grow(
-                    host_values[:, :columns_here], label_array, chosen, table.lengths,
-                    per_trace_occam, trust_labels=noise == 0,
-                    consistent=noise == 0, add_ties=ties,
-                )
-                for chosen in candidates
-            ]
-        if config.swap:
-            if values_f is None:
-                values_f = host_values.astype(np.float32)
-            candidates = [
-                search.swap(
-                    host_values[:, :columns_here], values_f[:, :columns_here], label_array,
-                    chosen, table.lengths, per_trace_occam, clean=noise == 0,
-                    fewer_errors_on_ties=ties,
-                    any_length=noise > 0,
-                )
-                for chosen in candidates
-            ]
-        columns = min(
-            candidates,
-            key=lambda chosen: (
-                -search.accuracy(host_values, label_array, chosen), int(table.lengths[chosen].sum())
-            ),
-        )
-        accuracy = search.accuracy(host_values, label_array, columns)
-        tried.append((accuracy, depth, columns))
-        if accuracy >= 1.0:
-            break
-        if reached is None and accuracy >= needed:
-            reached = len(tried) - 1
-        if reached is not None:
-            cost = search.description_cost(
-                accuracy, columns, table.lengths, num_traces, per_trace_occam, clean=noise == 0,
-                ties=ties,
+            for chosen in candidates
+        ]
+    if config.swap:
+        candidates = [
+            search.swap(
+                host_values[:, :columns_here], values_f[:, :columns_here], labels, chosen,
+                lengths, objective.per_trace_occam, clean=clean, fewer_errors_on_ties=ties,
+                any_length=not clean,
             )
-            if best_cost is None or search.cost_less(cost, best_cost):
-                best_cost, stale = cost, 0
-            else:
-                stale += 1
-            patience = max_depth if noise == 0 else config.lookahead
-            if stale >= max(patience, 1) or (len(tried) - 1 == reached and patience == 0):
-                break
-    if reached is None or tried[-1][0] >= 1.0:
-        best_accuracy, best_depth, best_columns = max(tried, key=lambda item: (item[0], -item[1]))
-    else:
-        best_accuracy, best_depth, best_columns = min(
-            tried[reached:],
-            key=lambda item: (
-                search.description_cost(
-                    item[0], item[2], table.lengths, num_traces, per_trace_occam,
-                    clean=noise == 0, ties=ties, rounded=True,
-                ),
-                item[1],
-            ),
-        )
-    return FitResult(
-        mta=search.columns_to_mta(best_columns, strings, alphabet, max_depth),
-        depth=best_depth, train_accuracy=best_accuracy, method="tlnn",
-        fit_s=time.perf_counter() - start - compile_s, compile_s=compile_s,
-        depth_accuracies=tuple(item[0] for item in tried),
+            for chosen in candidates
+        ]
+    return min(
+        candidates,
+        key=lambda chosen: (
+            -search.accuracy(host_values, labels, chosen), int(lengths[chosen].sum())
+        ),
     )
