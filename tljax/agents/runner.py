@@ -97,6 +97,39 @@ def target_reached(scores: list[float], config: PretrainConfig) -> bool:
     return float(np.mean(scores[-config.target_window :])) >= config.target_success
 
 
+def _initial_state(config: PretrainConfig, trainer: Any, key: jax.Array, ckpt_dir: str,
+                   resuming: bool, init_from: str | None,
+                   init_params: str | None) -> tuple[Any, dict[str, Any]]:
+    """``(state, origin)``: the train state a run starts from (the newest readable checkpoint
+    of a resumed run, a branch's source state, a warm start's or a fresh one) and where a
+    branched or warm-started run came from (``init_from`` / ``init_params``, saved with
+    every checkpoint)."""
+    template = jax.eval_shape(trainer.init, key)
+    if resuming:
+
+        def restore(step: int) -> tuple[dict, Any]:
+            meta = checkpoint.read_meta(ckpt_dir, step)
+            diff = config_diff(config, meta)
+            if diff:
+                raise ValueError(
+                    f"--resume: checkpoint config differs in field(s) {', '.join(diff)}"
+                )
+            return meta, checkpoint.restore_state(ckpt_dir, template, step)
+
+        (meta, state), _, skipped = checkpoint.restore_newest(ckpt_dir, restore)
+        for step, reason in skipped:
+            print(f"pretrain: --resume skipped step {step}, set aside as "
+                  f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
+        return state, {k: meta[k] for k in ("init_from", "init_params") if k in meta}
+    if init_from is not None:
+        state, source = branch_state(config, template, init_from)
+        return state, {"init_from": source}
+    if init_params is not None:
+        state, source = warm_start(trainer, key, init_params)
+        return state, {"init_params": source}
+    return jax.jit(trainer.init)(key), {}
+
+
 def pretrain(
     config: PretrainConfig,
     out_dir: str,
@@ -168,32 +201,11 @@ def pretrain(
         )
     trainer = programs.trainer(config)  # an earlier run's in this process: traced once
     key = jax.random.key(config.seed)
-    template = jax.eval_shape(trainer.init, key)
     log_path = os.path.join(out_dir, "log.csv")
     resuming = resume and checkpoint.latest_step(ckpt_dir) is not None
-    origin = {}  # where a run branched (init_from) or warm-started (init_params) from
-    if resuming:
-
-        def restore(step: int) -> tuple[dict, Any]:
-            meta = checkpoint.read_meta(ckpt_dir, step)
-            diff = config_diff(config, meta)
-            if diff:
-                raise ValueError(
-                    f"--resume: checkpoint config differs in field(s) {', '.join(diff)}"
-                )
-            return meta, checkpoint.restore_state(ckpt_dir, template, step)
-
-        (meta, state), _, skipped = checkpoint.restore_newest(ckpt_dir, restore)
-        for step, reason in skipped:
-            print(f"pretrain: --resume skipped step {step}, set aside as "
-                  f"{checkpoint.DAMAGED_PREFIX}{step}: {reason}", file=sys.stderr)  # fmt: skip
-        origin = {k: meta[k] for k in ("init_from", "init_params") if k in meta}
-    elif init_from is not None:
-        state, origin["init_from"] = branch_state(config, template, init_from)
-    elif init_params is not None:
-        state, origin["init_params"] = warm_start(trainer, key, init_params)
-    else:
-        state = jax.jit(trainer.init)(key)
+    state, origin = _initial_state(
+        config, trainer, key, ckpt_dir, resuming, init_from, init_params
+    )
     os.makedirs(out_dir, exist_ok=True)
     branched = "init_from" in origin and not resuming
     if branched and os.path.exists(os.path.join(init_from, "log.csv")):
