@@ -24,7 +24,13 @@ from online_small import LETTER_INNER
 
 from tljax.__main__ import main
 from tljax.agents import checkpoint, programs
-from tljax.agents.online import choose_q, letters_to_go, make_online, shaping_reward
+from tljax.agents.online import (
+    choose_q,
+    letters_to_go,
+    make_online,
+    reward_td_loss,
+    shaping_reward,
+)
 from tljax.agents.online_config import OnlineConfig
 from tljax.agents.online_loop import run_online
 from tljax.agents.online_refit import best_subset, refit
@@ -237,6 +243,26 @@ def test_letters_to_go_is_zero_without_a_path():
     empty = encode(MTA.parse("false", SMALL), max_paths=4, max_depth=DEPTH)
     assert int(letters_to_go(empty)) == 0
     assert int(jax.jit(letters_to_go)(empty)) == 0
+
+
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_reward_td_loss_by_hand(use_jit):
+    q = jnp.array([[0.2, 0.9], [0.5, 0.1], [0.0, 0.4]], jnp.float32)
+    action = jnp.array([1, 0, 1], jnp.int32)
+    reward = jnp.array([1.0, 0.0, 0.0], jnp.float32)
+    # The second row's best next action is not allowed (-inf): the other one bootstraps.
+    next_q = jnp.array([[0.3, 0.6], [-jnp.inf, 0.7], [0.8, 0.2]], jnp.float32)
+    terminated = jnp.array([True, False, False])
+    loss_fn = jax.jit(reward_td_loss, static_argnums=5) if use_jit else reward_td_loss
+    loss = loss_fn(q, action, reward, next_q, terminated, 0.5)
+    # targets 1.0 (terminated), 0.35, 0.4; errors 0.1, 0.15, 0.0 (Huber: 0.5 * e^2, e < 1)
+    expected = (0.5 * 0.1**2 + 0.5 * 0.15**2 + 0.0) / 3
+    np.testing.assert_allclose(float(loss), expected, rtol=1e-5)
+    # The gradient reaches the actions taken only, and never the target.
+    grads = jax.grad(reward_td_loss)(q, action, reward, next_q, terminated, 0.5)
+    np.testing.assert_allclose(grads, [[0, -0.1 / 3], [0.15 / 3, 0], [0, 0]], atol=1e-6)
+    through_target = jax.grad(reward_td_loss, argnums=3)(q, action, reward, next_q, terminated, 0.5)
+    assert not np.asarray(through_target).any()
 
 
 @pytest.mark.parametrize("text", MTAS)

@@ -95,6 +95,26 @@ def extra_inputs(
     return jnp.concatenate(bits)
 
 
+def reward_td_loss(
+    q: jax.Array, action: jax.Array, reward: jax.Array, next_q: jax.Array,
+    terminated: jax.Array, gamma: float,
+) -> jax.Array:
+    """``float32[]``: the mean Huber loss of ``Q_R``'s one-step TD error on a batch.
+
+    Args:
+        q: ``float32[B, A]`` online ``Q_R`` at the observations.
+        action: ``int32[B]`` the actions taken.
+        reward: ``float32[B]`` the stored rewards.
+        next_q: ``float32[B, A]`` target ``Q_R`` at the next observations, ``-inf`` where the
+            action is not allowed.
+        terminated: ``bool[B]``: only termination zeroes the bootstrap (not a time limit).
+        gamma: discount.
+    """
+    q_taken = jnp.take_along_axis(q, action[:, None], axis=-1)[:, 0]
+    target = reward + gamma * jnp.where(terminated, 0.0, next_q.max(-1))
+    return optax.huber_loss(q_taken, jax.lax.stop_gradient(target)).mean()
+
+
 def choose_q(
     method: str, q_r: jax.Array, q_s: jax.Array | None, follow: jax.Array,
     env_mask: jax.Array | None, naive_threshold: float,
@@ -267,14 +287,14 @@ def make_online(
         )
 
     def loss_fn(params, target_params, batch: RewardTransition, env_params: Any) -> jax.Array:
-        q = net.apply(params, batch.obs, batch.extra)
-        q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
         next_q = policy.masked(
             net.apply(target_params, batch.next_obs, batch.next_extra),
             allowed(batch.next_obs, env_params), -jnp.inf,
-        ).max(-1)
-        target = batch.reward + config.gamma * jnp.where(batch.terminated, 0.0, next_q)
-        return optax.huber_loss(q_taken, jax.lax.stop_gradient(target)).mean()
+        )  # fmt: skip
+        return reward_td_loss(
+            net.apply(params, batch.obs, batch.extra), batch.action, batch.reward, next_q,
+            batch.terminated, config.gamma,
+        )  # fmt: skip
 
     def update(
         state: OnlineState, key: jax.Array, env_params: Any
