@@ -4,6 +4,7 @@ retrace, checkpoints, the evaluate-shield command and config validation."""
 
 import json
 import os
+import re
 
 import chex
 import jax
@@ -280,6 +281,12 @@ def test_config_file_changes_only_its_fields(tmp_path):
         build_config(parse(["pretrain", "--config", str(path)]))
     path.write_text(json.dumps({"gama": 0.9}))
     with pytest.raises(ValueError, match="unknown config field.*gama"):
+        build_config(parse(["pretrain", "--config", str(path)]))
+    path.write_text('{"gamma": 0.9')
+    with pytest.raises(ValueError, match=re.escape(f"config file {path} is not JSON")):
+        build_config(parse(["pretrain", "--config", str(path)]))
+    path.write_text("[0.9]")
+    with pytest.raises(ValueError, match="must hold a JSON object"):
         build_config(parse(["pretrain", "--config", str(path)]))
 
 

@@ -285,7 +285,10 @@ class PretrainConfig:
     def read_json(path: str) -> dict[str, Any]:
         """The field values in a JSON file holding an object (not yet checked against fields)."""
         with open(path) as f:
-            values = json.load(f)
+            try:
+                values = json.load(f)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"config file {path} is not JSON: {error}") from None
         if not isinstance(values, dict):
             raise ValueError(f"config file {path} must hold a JSON object")
         return values
