@@ -601,6 +601,8 @@ def online(tmp_path, *args: str) -> tuple[list[str], pathlib.Path]:
         (["--constraint", "az"], "unknown letter 'z'"),
         (["--constraint", "a & | b"], "bad syntax"),
         (["--constraint", "false"], "'false'"),
+        (["--constraint", ""], "--constraint is empty"),
+        (["--constraint", "  "], "--constraint is empty"),
         (["--oracle", "person"], "--oracle must be"),
         (["--env", "Maze-11x11"], "trained on 'Letter-7x7'"),
         (["--env", "Maze-11x11", "--shield", MAZE_SHIELD, "--constraint", "af"],
@@ -613,8 +615,8 @@ def online(tmp_path, *args: str) -> tuple[list[str], pathlib.Path]:
          "--committee-size applies to --query committee only"),
         (["--query", "committee", "--committee-noise", "0"], "'committee_noise' must be positive"),
     ],
-    ids=["unknown-letter", "bad-syntax", "false", "bad-oracle", "other-env", "maze-reward",
-         "audit-without-occam", "audit-schedule-without-occam",
+    ids=["unknown-letter", "bad-syntax", "false", "empty", "blank", "bad-oracle", "other-env",
+         "maze-reward", "audit-without-occam", "audit-schedule-without-occam",
          "committee-size-without-committee", "committee-noise-zero"],
 )  # fmt: skip
 def test_cli_rejects_bad_input(tmp_path, capsys, args, message):

@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     shield = args.shield or os.path.join(
         "pretrained", "maze-shield" if args.env.startswith("Maze") else "letter-shield"
     )
-    constraint = args.constraint or "ab | cd"
+    constraint = "ab | cd" if args.constraint is None else args.constraint
     out = args.out or os.path.join("runs", f"online-{args.method}")
     overrides = {name: getattr(args, name) for name in MODE_FIELDS
                  if getattr(args, name) is not None}  # fmt: skip
