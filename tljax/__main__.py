@@ -51,11 +51,29 @@ def _not_built(command: str, module_name: str):
     return run
 
 
+POSITIONALS = ("run_dir", "run_dirs")  # the subcommands' positional arguments
+
+
+def _empty_argument(args: argparse.Namespace) -> str | None:
+    """The first argument given as a blank string (``--out ""``), named as on the command
+    line, or None. No argument of any command means anything when blank, and a blank path
+    would write into the working directory or fall back silently to a default."""
+    for name, value in vars(args).items():
+        values = value if isinstance(value, list) else [value]
+        if any(isinstance(v, str) and not v.strip() for v in values):
+            return name if name in POSITIONALS else "--" + name.replace("_", "-")
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
+        return 2
+    empty = _empty_argument(args)
+    if empty is not None:
+        print(f"tljax {args.command}: {empty} is empty", file=sys.stderr)
         return 2
     try:
         compile_cache.enable()  # compiled programs kept across runs (tljax/compile_cache.py)
