@@ -228,6 +228,8 @@ def test_file_oracle_lookup_rules(tmp_path):
     assert oracle.label(Episode(episode=1, trace="abc")) is None  # unknown trace
     with pytest.raises(ValueError, match=":1: "):
         FileOracle(path, "a")  # letter 'b' outside the alphabet, at construction
+    with pytest.raises(ValueError, match="missing.jsonl' does not exist"):
+        FileOracle(tmp_path / "missing.jsonl", "abc")  # not a run with no answers
 
 
 def terminal(answers):

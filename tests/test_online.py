@@ -644,6 +644,14 @@ def test_cli_rejects_a_bad_labels_file(tmp_path, capsys, line, message):
     assert not out.exists()
 
 
+def test_cli_rejects_a_missing_labels_file(tmp_path, capsys):
+    missing = tmp_path / "answers.jsonl"
+    argv, out = online(tmp_path, "--shield", LETTER_SHIELD, "--oracle", f"file:{missing}")
+    assert main(argv) == 2
+    assert f"labels file '{missing}' does not exist" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize(
     "args",
     [["--episodes", "-1"], ["--episodes", "0"], ["--seed", "-1"], ["--num-envs", "0"],

@@ -115,12 +115,14 @@ class FileOracle(Oracle):
         alphabet: when given, every trace letter in the file must be one of these.
 
     Raises:
-        ValueError: a bad line in the file, naming the file and line.
+        ValueError: no such file, or a bad line in it (naming the file and line).
     """
 
     source = "file"
 
     def __init__(self, path: str | os.PathLike, alphabet: str | None):
+        if not os.path.isfile(path):
+            raise ValueError(f"labels file {os.fspath(path)!r} does not exist")
         self._by_episode: dict[tuple[int, str], bool | None] = {}
         self._by_trace: dict[str, bool] = {}
         for record in read_labels(path, alphabet):  # later records overwrite earlier ones
