@@ -128,13 +128,13 @@ def export_state(run_dir: str, out_dir: str) -> dict[str, Any]:
     """
     src_ckpt = os.path.join(run_dir, "checkpoints")
     if checkpoint.latest_step(src_ckpt) is None:
-        raise ValueError(f"export-state: {run_dir} holds no checkpoint")
+        raise ValueError(f"{run_dir} holds no checkpoint")
     out_ckpt = os.path.join(out_dir, "checkpoints")
     if checkpoint.latest_step(out_ckpt) is not None:
-        raise ValueError(f"export-state: {out_dir} already holds a checkpoint; pick another dir")
+        raise ValueError(f"{out_dir} already holds a checkpoint; pick another dir")
     meta = checkpoint.read_meta(src_ckpt)
     if meta.get("without_replay"):
-        raise ValueError(f"export-state: {run_dir} was already saved without its replay")
+        raise ValueError(f"{run_dir} was already saved without its replay")
     _, template = saved_run(meta)
     state = checkpoint.restore_state(src_ckpt, template)
     meta.pop("iteration")
