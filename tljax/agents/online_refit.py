@@ -20,8 +20,6 @@ def parse_constraint(text: str, alphabet: str, max_paths: int, max_depth: int, e
         ValueError: bad syntax or an unknown letter (named), the empty constraint, too many or
             too long paths, or (Maze) a path through the letter the env rewards.
     """
-    if not text.strip():
-        raise ValueError("--constraint is empty: give the true constraint, e.g. 'ab | cd'")
     truth = MTA.parse(text, alphabet, max_depth=max_depth, max_paths=max_paths)
     if not truth.paths:
         raise ValueError("--constraint is 'false': no trace could satisfy it")
