@@ -13,6 +13,7 @@ import itertools
 import json
 import pathlib
 import shutil
+import types
 from collections import deque
 
 import chex
@@ -23,7 +24,7 @@ import pytest
 from online_small import LETTER_INNER
 
 from tljax.__main__ import main
-from tljax.agents import checkpoint, programs
+from tljax.agents import checkpoint, online_loop, programs
 from tljax.agents.online import (
     choose_q,
     letters_to_go,
@@ -563,6 +564,39 @@ def test_resume_sets_a_damaged_newest_checkpoint_aside_and_continues_exactly(
     ]
     assert untimed(results_b) == untimed(results_a)
     chex.assert_trees_all_equal(final_state(out_b, agent), final_state(out_a, agent))
+
+
+def test_a_host_loop_that_fails_to_start_closes_the_files_it_opened(tmp_path, monkeypatch):
+    # The log is opened before the labels file is read into the labeller; if that fails, both
+    # files are closed at once, not left open to the garbage collector.
+    opened, writers = [], []
+
+    def tracking_open(*args, **kwargs):
+        opened.append(open(*args, **kwargs))
+        return opened[-1]
+
+    class TrackedWriter(online_loop.LabelsWriter):
+        def __init__(self, *args):
+            super().__init__(*args)
+            writers.append(self)
+
+    class BrokenLabeller:
+        def __init__(self, *args):
+            raise ValueError("unreadable labels")
+
+    monkeypatch.setattr(online_loop, "open", tracking_open, raising=False)
+    monkeypatch.setattr(online_loop, "LabelsWriter", TrackedWriter)
+    monkeypatch.setattr(online_loop, "Labeller", BrokenLabeller)
+    inputs = online_loop._Inputs(**dict.fromkeys(online_loop._Inputs._fields))._replace(
+        shield_config=types.SimpleNamespace(max_depth=3), alphabet=LETTERS, records=[],
+        log_path=str(tmp_path / "log.csv"), labels_path=str(tmp_path / "labels.jsonl"),
+    )  # fmt: skip
+    program = types.SimpleNamespace(set_constraint=None)
+    with pytest.raises(ValueError, match="unreadable labels"):
+        online_loop._OuterLoop(LETTER, inputs, None, program, None, None,
+                               online_loop.HostState(), None, [])  # fmt: skip
+    assert len(opened) == 1 and opened[0].closed
+    assert len(writers) == 1 and writers[0]._file.closed
 
 
 def test_resume_reuses_answers_given_after_the_last_checkpoint(stopped_terminal_run, tmp_path):

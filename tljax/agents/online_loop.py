@@ -14,6 +14,7 @@ Refits happen at chunk boundaries: a chunk's episodes all run under the ``phi_ha
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -326,20 +327,25 @@ class _OuterLoop:
             self.learned = inputs.truth
             host.learned = str(inputs.truth)
             host.first_equivalent_episode = 0
-        self.log_file = open(inputs.log_path, "a", newline="")  # noqa: SIM115 (see close)
-        self.log = csv.DictWriter(self.log_file, fieldnames=LOG_FIELDS)
-        if not rows:
-            self.log.writeheader()
-        self.labels_out = LabelsWriter(inputs.labels_path)
-        self.labeller = Labeller(
-            config, oracle, inputs.records, host.episodes, alphabet, self.labels_out
-        )
+        # The open files, closed by close(), or at once if a later one fails to open.
+        self.files = contextlib.ExitStack()
+        try:
+            self.log_file = self.files.enter_context(open(inputs.log_path, "a", newline=""))
+            self.log = csv.DictWriter(self.log_file, fieldnames=LOG_FIELDS)
+            if not rows:
+                self.log.writeheader()
+            self.labels_out = self.files.enter_context(LabelsWriter(inputs.labels_path))
+            self.labeller = Labeller(
+                config, oracle, inputs.records, host.episodes, alphabet, self.labels_out
+            )
+        except BaseException:
+            self.files.close()
+            raise
         self.start, self.wall_before = time.perf_counter(), host.wall_s
 
     def close(self) -> None:
         self.oracle.close()
-        self.log_file.close()
-        self.labels_out.close()
+        self.files.close()
 
     def wall_s(self) -> float:
         """Seconds of the loop so far, over every call of the run."""
