@@ -620,3 +620,55 @@ def test_the_committee_fields_count_on_resume_only_under_query_committee():
     assert online_config_diff(OnlineConfig(query="committee", audit=0.0), committee) == ["audit"]
     older = {k: v for k, v in OnlineConfig().to_dict().items() if not k.startswith("committee")}
     assert online_config_diff(OnlineConfig(), older) == []  # saved before the fields existed
+
+
+@pytest.fixture
+def query_replay(monkeypatch):
+    """``experiments/diagnostics/query_replay.py``, imported as its own directory's module."""
+    diagnostics = os.path.join(os.path.dirname(__file__), os.pardir, "experiments", "diagnostics")
+    monkeypatch.syspath_prepend(diagnostics)
+    import query_replay
+
+    return query_replay
+
+
+def random_traces(count: int, alphabet: str, seed: int) -> list[str]:
+    rng = np.random.default_rng(seed)
+    return ["".join(rng.choice(list(alphabet), rng.integers(4, 12))) for _ in range(count)]
+
+
+def test_the_replay_of_all_asks_every_trace_and_counts_answers_at_chunk_ends(query_replay):
+    truth = MTA.parse("ab | cd", "abcdefgh")
+    row = query_replay.replay(random_traces(48, "abcdefgh", 0), truth, "all", None, 3, 16)
+    assert row["asked"] == 48 and row["wrong_settles"] == 0 and row["equivalent"]
+    assert row["answers_to_equivalent"] in (16, 32, 48)
+
+
+def test_the_pool_replay_asks_the_most_dissented_trace_and_stops_below_the_quorum(
+    query_replay, monkeypatch
+):
+    truth = MTA.parse("ab | cd", "abcdefgh")
+    traces = random_traces(48, "abcdefgh", 1)
+    asks = []  # (dissent of the asked trace, the most dissent among the chunk's open traces)
+    original = query_replay.Replay.ask
+
+    def ask(self, trace):
+        if self.rule == "pool":
+            open_traces = [t for t in self.chunk_traces if t not in self.asked_traces
+                           and self.space.settled(self.letters(t)) is None]  # fmt: skip
+            asks.append((self.dissent(trace), max(self.dissent(t) for t in open_traces)))
+            self.asked_traces.append(trace)
+        original(self, trace)
+
+    def chunk(self, chunk_traces):
+        self.chunk_traces, self.asked_traces = chunk_traces, []
+        self.pool(chunk_traces)
+        for t in chunk_traces:  # what is left unasked is settled, or fewer than quorum dissent
+            if t not in self.asked_traces and self.space.settled(self.letters(t)) is None:
+                assert self.dissent(t) < self.quorum
+
+    monkeypatch.setattr(query_replay.Replay, "ask", ask)
+    monkeypatch.setattr(query_replay.Replay, "chunk", chunk)
+    row = query_replay.replay(traces, truth, "pool", 2, 3, 16)
+    assert asks and len(asks) == row["asked"] < len(traces)
+    assert all(dissent == most >= 2 for dissent, most in asks)  # 2: the quorum
