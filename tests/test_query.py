@@ -1,5 +1,6 @@
 """``--query uncertain``: an episode is asked only when the answers so far do not settle it."""
 
+import argparse
 import itertools
 import json
 import os
@@ -672,3 +673,16 @@ def test_the_pool_replay_asks_the_most_dissented_trace_and_stops_below_the_quoru
     row = query_replay.replay(traces, truth, "pool", 2, 3, 16)
     assert asks and len(asks) == row["asked"] < len(traces)
     assert all(dissent == most >= 2 for dissent, most in asks)  # 2: the quorum
+
+
+def test_the_diagnostics_refuse_a_tag_with_no_runs(query_replay, tmp_path):
+    import online_runs  # beside query_replay
+
+    run = tmp_path / "real" / "Letter-7x7" / "proposed" / "ab" / "seed0"
+    run.mkdir(parents=True)
+    args = argparse.Namespace(tags=["real", "typo"], work=str(tmp_path), env="Letter-7x7")
+    with pytest.raises(ValueError, match="no runs of tag 'typo'"):
+        next(online_runs.run_dirs(args))
+    assert list(online_runs.run_dirs(argparse.Namespace(**{**vars(args), "tags": ["real"]}))) == [
+        ("real", str(run))
+    ]

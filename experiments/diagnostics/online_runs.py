@@ -28,10 +28,20 @@ def parser(doc: str) -> argparse.ArgumentParser:
 
 
 def run_dirs(args: argparse.Namespace) -> Iterator[tuple[str, str]]:
-    """``(tag, run dir)`` of every ``proposed`` run of ``args.tags``, in order."""
+    """``(tag, run dir)`` of every ``proposed`` run of ``args.tags``, in order.
+
+    Raises:
+        ValueError: a tag with no run (a typo, or another ``--work`` or ``--env``), before any
+            run is yielded.
+    """
+    runs = {}
     for tag in args.tags:
         pattern = os.path.join(args.work, tag, args.env, "proposed", "*", "seed*")
-        for run in sorted(glob.glob(pattern)):
+        runs[tag] = sorted(glob.glob(pattern))
+        if not runs[tag]:
+            raise ValueError(f"no runs of tag {tag!r}: nothing matches {pattern}")
+    for tag in args.tags:
+        for run in runs[tag]:
             yield tag, run
 
 
