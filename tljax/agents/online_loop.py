@@ -327,7 +327,7 @@ class _OuterLoop:
             self.learned = inputs.truth
             host.learned = str(inputs.truth)
             host.first_equivalent_episode = 0
-        # The open files, closed by close(), or at once if a later one fails to open.
+        # The open files: closed by close(), or here at once if the start fails after opening them.
         self.files = contextlib.ExitStack()
         try:
             self.log_file = self.files.enter_context(open(inputs.log_path, "a", newline=""))
