@@ -47,10 +47,8 @@ def dissent_counts(run: str, alphabet: str) -> tuple[dict, Counter]:
         if limit is not None and answers >= limit:
             break
         letters = np.array([alphabet.index(c) for c in record["trace"]], np.int64)
-        if space.settled(letters) is None and np.isfinite(space.optimum()[1]):
-            vector = space.vector(letters)
-            label = bool(vector[space.optimum()[0]].any())
-            dissent = sum(bool(vector[m].any()) != label for m in space.members())
+        if space.settled(letters) is None and (vote := space.vote(letters)) is not None:
+            label, dissent = vote
             counts[(dissent, label != record["label"])] += 1
         space.add(letters, bool(record["label"]))
         answers += 1

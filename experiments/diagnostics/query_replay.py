@@ -95,12 +95,8 @@ class Replay:
     def dissent(self, trace: str) -> int:
         """Members labelling the trace otherwise than the cheapest MTA; the most there can be
         while no MTA is consistent (no safe answer yet)."""
-        columns, cost = self.space.optimum()
-        if not np.isfinite(cost):
-            return self.space.member_costs.shape[0]
-        vector = self.space.vector(self.letters(trace))
-        label = bool(vector[columns].any())
-        return sum(bool(vector[m].any()) != label for m in self.space.members())
+        vote = self.space.vote(self.letters(trace))
+        return self.space.member_costs.shape[0] if vote is None else vote[1]
 
     def pool(self, traces: list[str]) -> None:
         """The ``--pool`` rule on one chunk."""
@@ -114,9 +110,9 @@ class Replay:
             if not open_traces:
                 return
             dissent = [self.dissent(t) for t in open_traces]
-            if max(dissent) < self.quorum:
+            if max(dissent) < self.quorum:  # then every vote exists: no trace has full dissent
                 for trace in open_traces:
-                    self.settle(trace, bool(self.space.committee_settled(self.letters(trace))))
+                    self.settle(trace, self.space.vote(self.letters(trace))[0])
                 return
             self.ask(open_traces.pop(int(np.argmax(dissent))))
 

@@ -208,14 +208,23 @@ class VersionSpace:
             self._members = [self._cost(costs=c)[0] for c in self.member_costs] if feasible else []
         return self._members
 
-    def committee_settled(self, letters: np.ndarray) -> bool | None:
-        """The cheapest consistent MTA's label for the trace, unless at least ``quorum``
-        committee members give the other label: then None (ask). None before any safe answer or
-        when nothing is consistent."""
+    def vote(self, letters: np.ndarray) -> tuple[bool, int] | None:
+        """``(label, dissent)``: the cheapest consistent MTA's label for the trace and how many
+        committee members give the other label; None before any safe answer or when nothing is
+        consistent."""
         columns, cost = self.optimum()
         if not np.isfinite(cost):
             return None
         vector = self.vector(letters)
         label = bool(vector[columns].any())
-        dissent = sum(bool(vector[member].any()) != label for member in self.members())
+        return label, sum(bool(vector[member].any()) != label for member in self.members())
+
+    def committee_settled(self, letters: np.ndarray) -> bool | None:
+        """The cheapest consistent MTA's label for the trace, unless at least ``quorum``
+        committee members give the other label: then None (ask). None before any safe answer or
+        when nothing is consistent."""
+        vote = self.vote(letters)
+        if vote is None:
+            return None
+        label, dissent = vote
         return None if dissent >= self.quorum else label
